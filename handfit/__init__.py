@@ -5,3 +5,8 @@ linear blend skinning, analytic Jacobians, depth rendering and sensor noise,
 preprocessing of depth into points, correspondence search, solvers and metrics.
 It knows nothing of keyboards, sensors or the daemon.
 """
+
+from .anatomy import HandShape
+from .model import HandModel
+
+__all__ = ["HandModel", "HandShape"]

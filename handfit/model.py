@@ -1,0 +1,196 @@
+"""HandModel: the skinned 30-DOF hand (skin + D-H skeleton + linear blend skinning + Jacobian).
+
+    model = HandModel.load(side="right")
+    q = model.rest_pose()                  # (30,)
+    V = model.vertices(q)                  # (V, 3) metres, world frame
+    J = model.jacobian(q, idx)             # (n, 3, 30), eq. 5, analytic
+
+World frame: whatever frame the palm DOFs place the hand in (the trackers use the camera frame).
+At q = rest_pose() the palm frame is the world frame.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .anatomy import FINGERS, HandShape, default_anatomy
+from .mesh import vertex_face_matrix, vertex_normals
+from .skeleton import BONE_NAMES, DOF_NAMES, LIMITS, N_BONES, N_DOF, Pose, Skeleton
+from .skin import build_skin
+
+SIDES = ("right", "left")
+
+
+@dataclass
+class _Posed:
+    """Cache of one pose's skinning transforms (the solvers call several methods per pose)."""
+
+    q: np.ndarray
+    pose: Pose
+    G: np.ndarray  # (20, 4, 4) bone2world @ inv(bone2world at rest): eq. 1's M_i M_i0^-1
+
+
+class HandModel:
+    """A skinned hand. Use `HandModel.load`; see the module docstring."""
+
+    def __init__(self, side: str, shape: HandShape):
+        if side not in SIDES:
+            raise ValueError(f"side must be 'right' or 'left', got {side!r}")
+        self.side = side
+        self.shape = shape
+        anatomy = default_anatomy(shape)
+        self.anatomy = anatomy
+        self.skeleton = Skeleton(anatomy, mirror=(side == "left"))
+        skin = build_skin(anatomy)
+        mirror = np.array([-1.0, 1.0, 1.0]) if side == "left" else np.ones(3)
+        # Rest skin in the palm frame (= world at the rest pose); a left hand is reflected and its
+        # triangles reversed so that they still face outwards.
+        self.rest_vertices = skin.vertices * mirror
+        self.faces = skin.triangles if side == "right" else skin.triangles[:, ::-1].copy()
+        self.bone_index = skin.bone_index
+        self.bone_weight = skin.bone_weight
+        self.fingertip_index = skin.fingertip_index
+        self.region = skin.region
+        self._rest_h = np.concatenate([self.rest_vertices, np.ones((len(self.rest_vertices), 1))], axis=1)
+        rest_pose = self.skeleton.forward(self.rest_pose())
+        self._rest_inv = np.linalg.inv(rest_pose.bone2world)
+        self._incidence = vertex_face_matrix(len(self.rest_vertices), self.faces)
+        self._cache: _Posed | None = None
+
+    # -- construction -------------------------------------------------------------------------
+    @classmethod
+    def load(cls, side: str = "right", shape: HandShape | dict | None = None) -> "HandModel":
+        """The model for one hand. shape: HandShape, a dict of its fields, or None (default)."""
+        if isinstance(shape, dict):
+            try:
+                shape = HandShape(**shape)
+            except TypeError as exc:
+                raise ValueError(f"shape: {exc}") from None
+        elif shape is None:
+            shape = HandShape()
+        elif not isinstance(shape, HandShape):
+            raise ValueError(f"shape must be a HandShape, a dict or None, got {type(shape).__name__}")
+        return cls(side, shape)
+
+    def with_shape(self, shape: HandShape) -> "HandModel":
+        """The same hand with other shape parameters (same vertex order and faces)."""
+        return HandModel(self.side, shape)
+
+    # -- the DOFs -------------------------------------------------------------------------------
+    n_dof = N_DOF
+    dof_names: tuple[str, ...] = DOF_NAMES
+    bone_names: tuple[str, ...] = BONE_NAMES
+    fingers: tuple[str, ...] = FINGERS
+
+    @property
+    def limits(self) -> np.ndarray:
+        """(30, 2) float64 lower/upper limit per DOF, radians or metres."""
+        return LIMITS.copy()
+
+    def rest_pose(self) -> np.ndarray:
+        """(30,) the pose the skin was generated in: flat hand, fingers straight, palm frame = world."""
+        return np.zeros(N_DOF)
+
+    def pose_from(self, **named: float) -> np.ndarray:
+        """A (30,) pose from DOF names, e.g. pose_from(index_mcp_flex=0.5); others at rest."""
+        q = self.rest_pose()
+        for k, v in named.items():
+            if k not in DOF_NAMES:
+                raise ValueError(f"unknown DOF name {k!r}")
+            q[DOF_NAMES.index(k)] = v
+        return q
+
+    def clamp(self, q: np.ndarray) -> np.ndarray:
+        """q clipped into the limits."""
+        return np.clip(q, LIMITS[:, 0], LIMITS[:, 1])
+
+    # -- posing ---------------------------------------------------------------------------------
+    def _check_q(self, q) -> np.ndarray:
+        q = np.asarray(q, dtype=float)
+        if q.shape != (N_DOF,):
+            raise ValueError(f"q must have shape (30,), got {q.shape}")
+        if not np.all(np.isfinite(q)):
+            raise ValueError("q must be finite")
+        return q
+
+    def _posed(self, q) -> _Posed:
+        q = self._check_q(q)
+        c = self._cache
+        if c is not None and np.array_equal(c.q, q):
+            return c
+        pose = self.skeleton.forward(q)
+        G = pose.bone2world @ self._rest_inv
+        self._cache = _Posed(q=q.copy(), pose=pose, G=G)
+        return self._cache
+
+    def _check_idx(self, idx) -> np.ndarray:
+        if idx is None:
+            return np.arange(len(self.rest_vertices))
+        idx = np.asarray(idx)
+        if idx.ndim != 1 or not np.issubdtype(idx.dtype, np.integer):
+            raise ValueError("idx must be a 1-D integer array of vertex indices")
+        if idx.size and (idx.min() < 0 or idx.max() >= len(self.rest_vertices)):
+            raise ValueError(f"idx out of range 0..{len(self.rest_vertices) - 1}")
+        return idx
+
+    def _influence_positions(self, posed: _Posed, idx: np.ndarray) -> np.ndarray:
+        """(n, 4, 3): each point moved rigidly by each of its four bones (G_i v0)."""
+        G = posed.G[self.bone_index[idx]]                       # (n, 4, 4, 4)
+        v0 = self._rest_h[idx]                                  # (n, 4)
+        return np.einsum("nkij,nj->nki", G[:, :, :3, :], v0)
+
+    def points(self, q, idx=None) -> np.ndarray:
+        """Skinned positions of the vertices idx (eq. 1). Returns (n, 3) metres, world frame.
+
+        1. G_i = M_i M_i0^-1 for every bone (the pose's transform relative to the rest pose);
+        2. v = sum_i w_i G_i v0 over the vertex's (at most four) bones.
+        """
+        posed = self._posed(q)
+        idx = self._check_idx(idx)
+        # Blend the transforms first (one 3x4 per vertex), then apply: cheaper than four points.
+        G = np.einsum("nk,nkij->nij", self.bone_weight[idx], posed.G[self.bone_index[idx]][:, :, :3, :])
+        return np.einsum("nij,nj->ni", G, self._rest_h[idx])
+
+    def vertices(self, q) -> np.ndarray:
+        """(V, 3) the whole skin at pose q, metres, world frame."""
+        return self.points(q, None)
+
+    def normals(self, q) -> np.ndarray:
+        """(V, 3) unit outward vertex normals at pose q."""
+        return vertex_normals(self.vertices(q), self.faces, self._incidence)
+
+    def fingertips(self, q) -> np.ndarray:
+        """(5, 3) the fingertip pad points (where a finger touches a key), thumb to little."""
+        return self.points(q, self.fingertip_index)
+
+    def joints(self, q) -> dict[str, np.ndarray]:
+        """Named joint centres at pose q: name -> (3,) metres (wrist, *_mcp, *_pip, ..., *_tip)."""
+        return dict(self._posed(q).pose.points)
+
+    def bone_frames(self, q) -> np.ndarray:
+        """(20, 4, 4) bone2world of every bone (order: bone_names)."""
+        return self._posed(q).pose.bone2world.copy()
+
+    def jacobian(self, q, idx=None) -> np.ndarray:
+        """The model Jacobian L = dx/dq of eq. 5 at the vertices idx, analytic.
+
+        Returns (n, 3, 30). For a skinned point x = sum_i w_i G_i v0 and a DOF j that moves the
+        bones i in A_j: dx/dq_j = sum_{i in A_j} w_i (omega_j x (G_i v0 - o_j)) for a revolute DOF
+        (world axis omega_j through o_j), sum_{i in A_j} w_i omega_j for a prismatic one.
+        1. x_ik = G_i v0 for the point's four bones;
+        2. D_kj = w_k [bone k moves with DOF j];
+        3. S_j = sum_k D_kj x_k and W_j = sum_k D_kj;
+        4. revolute: omega_j x (S_j - W_j o_j); prismatic: W_j omega_j.
+        """
+        posed = self._posed(q)
+        idx = self._check_idx(idx)
+        pose = posed.pose
+        x = self._influence_positions(posed, idx)                                   # (n, 4, 3)
+        D = self.bone_weight[idx][:, :, None] * self.skeleton.depends[self.bone_index[idx]]  # (n, 4, 30)
+        S = np.einsum("nkj,nkc->njc", D, x)                                         # (n, 30, 3)
+        W = D.sum(axis=1)                                                           # (n, 30)
+        rel = S - W[:, :, None] * pose.origins[None]
+        J = np.cross(pose.axes[None], rel)
+        J[:, ~pose.is_revolute] = W[:, ~pose.is_revolute, None] * pose.axes[None, ~pose.is_revolute]
+        return J.transpose(0, 2, 1)
