@@ -56,6 +56,10 @@ class HandModel:
         rest_pose = self.skeleton.forward(self.rest_pose())
         self._rest_inv = np.linalg.inv(rest_pose.bone2world)
         self._incidence = vertex_face_matrix(len(self.rest_vertices), self.faces)
+        # Per vertex and DOF, the weight of its bones that move with the DOF: (V, 30, 4) and (V, 30).
+        dep = self.bone_weight[:, :, None] * self.skeleton.depends[self.bone_index]
+        self._dep = np.ascontiguousarray(dep.transpose(0, 2, 1))
+        self._dep_sum = dep.sum(axis=1)
         self._cache: _Posed | None = None
 
     # -- construction -------------------------------------------------------------------------
@@ -101,6 +105,37 @@ class HandModel:
             q[DOF_NAMES.index(k)] = v
         return q
 
+    @staticmethod
+    def palm_transform(q) -> np.ndarray:
+        """(4, 4) the rigid transform the six palm DOFs make: T(tx, ty, tz) Rz(rz) Ry(ry) Rx(rx).
+
+        For a left hand the palm's base frame is this transform times the mirror diag(-1, 1, 1).
+        """
+        q = np.asarray(q, dtype=float)
+        tx, ty, tz, rz, ry, rx = q[:6]
+        cz, sz, cy, sy, cx, sx = np.cos(rz), np.sin(rz), np.cos(ry), np.sin(ry), np.cos(rx), np.sin(rx)
+        T = np.eye(4)
+        T[:3, :3] = np.array([[cz, -sz, 0], [sz, cz, 0], [0, 0, 1.0]]) @ \
+            np.array([[cy, 0, sy], [0, 1.0, 0], [-sy, 0, cy]]) @ np.array([[1.0, 0, 0], [0, cx, -sx], [0, sx, cx]])
+        T[:3, 3] = (tx, ty, tz)
+        return T
+
+    @staticmethod
+    def with_palm_transform(q, palm2world: np.ndarray) -> np.ndarray:
+        """q with its six palm DOFs set so that palm_transform(q) == palm2world (a rigid (4, 4))."""
+        T = np.asarray(palm2world, dtype=float)
+        if T.shape != (4, 4):
+            raise ValueError(f"palm2world must be (4, 4), got {T.shape}")
+        R = T[:3, :3]
+        if not np.allclose(R @ R.T, np.eye(3), atol=1e-6) or np.linalg.det(R) < 0:
+            raise ValueError("palm2world must be a rigid transform (a rotation, no reflection)")
+        out = np.array(q, dtype=float, copy=True)
+        ry = np.arcsin(np.clip(-R[2, 0], -1.0, 1.0))
+        rz = np.arctan2(R[1, 0], R[0, 0])
+        rx = np.arctan2(R[2, 1], R[2, 2])
+        out[:6] = (*T[:3, 3], rz, ry, rx)
+        return out
+
     def clamp(self, q: np.ndarray) -> np.ndarray:
         """q clipped into the limits."""
         return np.clip(q, LIMITS[:, 0], LIMITS[:, 1])
@@ -136,9 +171,9 @@ class HandModel:
 
     def _influence_positions(self, posed: _Posed, idx: np.ndarray) -> np.ndarray:
         """(n, 4, 3): each point moved rigidly by each of its four bones (G_i v0)."""
-        G = posed.G[self.bone_index[idx]]                       # (n, 4, 4, 4)
+        G = posed.G[:, :3, :][self.bone_index[idx]]             # (n, 4, 3, 4)
         v0 = self._rest_h[idx]                                  # (n, 4)
-        return np.einsum("nkij,nj->nki", G[:, :, :3, :], v0)
+        return (G @ v0[:, None, :, None])[..., 0]
 
     def points(self, q, idx=None) -> np.ndarray:
         """Skinned positions of the vertices idx (eq. 1). Returns (n, 3) metres, world frame.
@@ -186,11 +221,16 @@ class HandModel:
         posed = self._posed(q)
         idx = self._check_idx(idx)
         pose = posed.pose
-        x = self._influence_positions(posed, idx)                                   # (n, 4, 3)
-        D = self.bone_weight[idx][:, :, None] * self.skeleton.depends[self.bone_index[idx]]  # (n, 4, 30)
-        S = np.einsum("nkj,nkc->njc", D, x)                                         # (n, 30, 3)
-        W = D.sum(axis=1)                                                           # (n, 30)
+        x = self._influence_positions(posed, idx)                  # (n, 4, 3)
+        S = self._dep[idx] @ x                                      # (n, 30, 3)
+        W = self._dep_sum[idx]                                      # (n, 30)
         rel = S - W[:, :, None] * pose.origins[None]
-        J = np.cross(pose.axes[None], rel)
-        J[:, ~pose.is_revolute] = W[:, ~pose.is_revolute, None] * pose.axes[None, ~pose.is_revolute]
-        return J.transpose(0, 2, 1)
+        a = pose.axes
+        J = np.empty((len(idx), 3, N_DOF))
+        # omega x rel, written out (np.cross is several times slower on small trailing axes)
+        J[:, 0] = a[:, 1] * rel[:, :, 2] - a[:, 2] * rel[:, :, 1]
+        J[:, 1] = a[:, 2] * rel[:, :, 0] - a[:, 0] * rel[:, :, 2]
+        J[:, 2] = a[:, 0] * rel[:, :, 1] - a[:, 1] * rel[:, :, 0]
+        pr = ~pose.is_revolute
+        J[:, :, pr] = W[:, None, pr] * a[pr].T[None]
+        return J

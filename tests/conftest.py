@@ -23,3 +23,13 @@ def shared_path(*parts: str) -> Path:
 @pytest.fixture
 def rng() -> np.random.Generator:
     return np.random.default_rng(12345)
+
+
+def makehuman_skin(model):
+    """The MakeHuman right-hand skin re-skinned onto our skeleton (a skin the fitter does not use).
+
+    Skips the calling test with a reason when ../shared/data/makehuman-hand/ is absent.
+    """
+    from handfit.retarget import RetargetedSkin
+
+    return RetargetedSkin.from_npz(shared_path("makehuman-hand", "right_hand.npz"), model)

@@ -187,3 +187,13 @@ def test_input_validation(right):
         HandShape(scale=5.0)
     with pytest.raises(ValueError, match="unknown DOF name"):
         right.pose_from(wrist_flex=1.0)
+
+
+def test_palm_transform_round_trip(right):
+    q = right.pose_from(palm_rz=0.3, palm_ry=-0.4, palm_rx=2.7, palm_tx=0.1, palm_tz=0.5)
+    T = right.palm_transform(q)
+    np.testing.assert_allclose(right.bone_frames(q)[0], T, atol=1e-12)
+    q2 = right.with_palm_transform(right.rest_pose(), T)
+    np.testing.assert_allclose(right.palm_transform(q2), T, atol=1e-12)
+    with pytest.raises(ValueError, match="palm2world must be a rigid"):
+        right.with_palm_transform(right.rest_pose(), np.diag([-1.0, 1, 1, 1]))
