@@ -203,6 +203,22 @@ class HandModel:
         """Named joint centres at pose q: name -> (3,) metres (wrist, *_mcp, *_pip, ..., *_tip)."""
         return dict(self._posed(q).pose.points)
 
+    def joint_jacobian(self, q, names) -> tuple[np.ndarray, np.ndarray]:
+        """Positions and Jacobians of named joint centres (see `joints`).
+
+        Returns (points (n, 3), J (n, 3, 30)): a joint centre moves rigidly with the DOFs of its
+        chain before it (and the palm's), dx/dq_j = omega_j x (x - o_j) or omega_j.
+        """
+        posed = self._posed(q)
+        pose = posed.pose
+        P = np.array([pose.points[n] for n in names])
+        dep = np.array([self.skeleton.joint_depends[n] for n in names])          # (n, 30)
+        rel = P[:, None, :] - pose.origins[None]
+        J = np.cross(pose.axes[None], rel)
+        J[:, ~pose.is_revolute] = pose.axes[None, ~pose.is_revolute]
+        J *= dep[:, :, None]
+        return P, J.transpose(0, 2, 1)
+
     def bone_frames(self, q) -> np.ndarray:
         """(20, 4, 4) bone2world of every bone (order: bone_names)."""
         return self._posed(q).pose.bone2world.copy()

@@ -170,7 +170,14 @@ class Skeleton:
         for c in self.chains[1:]:
             for k, b in c.bone_at_frame.items():
                 self.depends[b, c.dofs[:k]] = True
-        self.joint_names = [nm for c in self.chains for _, nm in sorted(c.point_names.items())]
+        self.joint_names = ["wrist"] + [nm for c in self.chains for _, nm in sorted(c.point_names.items())]
+        # joint_depends[name]: (30,) bool, the DOFs that move that joint centre.
+        self.joint_depends = {"wrist": np.arange(N_DOF) < 6}
+        for c in self.chains[1:]:
+            for k, nm in c.point_names.items():
+                dep = np.arange(N_DOF) < 6
+                dep[c.dofs[:k]] = True
+                self.joint_depends[nm] = dep
         self.S = np.diag([-1.0, 1.0, 1.0, 1.0]) if self.mirror else np.eye(4)
 
     # -- forward kinematics --------------------------------------------------------------------

@@ -197,3 +197,16 @@ def test_palm_transform_round_trip(right):
     np.testing.assert_allclose(right.palm_transform(q2), T, atol=1e-12)
     with pytest.raises(ValueError, match="palm2world must be a rigid"):
         right.with_palm_transform(right.rest_pose(), np.diag([-1.0, 1, 1, 1]))
+
+
+def test_joint_jacobian_matches_differences(right):
+    rng = np.random.default_rng(11)
+    names = ["index_pip", "middle_tip", "thumb_ip", "wrist"]
+    for q in random_poses(right, rng, 3):
+        P, J = right.joint_jacobian(q, names)
+        for j in range(30):
+            dq = np.zeros(30)
+            dq[j] = 1e-6
+            a = np.array([right.joints(q + dq)[n] for n in names])
+            b = np.array([right.joints(q - dq)[n] for n in names])
+            np.testing.assert_allclose(J[:, :, j], (a - b) / 2e-6, atol=1e-7)

@@ -1,0 +1,213 @@
+"""What both solvers fit to: one hand's measurements with normals, and the model's visible side.
+
+- `HandData`: the measured points of one hand (camera frame), their surface normals estimated
+  from the depth image, and an exact nearest-neighbour index over them.
+- `visible_vertices`: the skin vertices the camera can see at a pose: facing the camera and not
+  hidden behind other parts of the hand (a coarse z-buffer of the projected vertices). Only these
+  can have a measurement; pairing a hidden fingertip with the surface in front of it would pull
+  it to the wrong place.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from scipy.spatial import cKDTree
+
+
+@dataclass
+class Silhouette:
+    """Where the image shows a hand: the distance (pixels) from each pixel to the nearest hand pixel.
+
+    dist: (h, w) float32 over a window of the image starting at pixel (u0, v0); gu, gv: its
+    gradient (pixels per pixel). Outside the window the distance is extrapolated from its border.
+    """
+
+    dist: np.ndarray
+    gu: np.ndarray
+    gv: np.ndarray
+    u0: int
+    v0: int
+
+    @classmethod
+    def from_mask(cls, mask: np.ndarray, margin: int = 40, grow_px: int = 2) -> "Silhouette":
+        """mask: (H, W) bool, every hand pixel of the frame (all hands: a point hidden behind the
+        other hand is not outside the silhouette). grow_px: the mask is grown by this much first,
+        because a structured-light sensor loses a band of pixels along a depth edge; without it
+        the term would push the model inside the true outline (and shrink the hand)."""
+        if grow_px > 0:
+            mask = cv2.dilate(mask.astype(np.uint8), np.ones((3, 3), np.uint8), iterations=grow_px) > 0
+        H, W = mask.shape
+        vs, us = np.nonzero(mask)
+        u0, u1 = max(int(us.min()) - margin, 0), min(int(us.max()) + margin + 1, W)
+        v0, v1 = max(int(vs.min()) - margin, 0), min(int(vs.max()) + margin + 1, H)
+        win = (~mask[v0:v1, u0:u1]).astype(np.uint8)
+        dist = cv2.distanceTransform(win, cv2.DIST_L2, 3)
+        gv, gu = np.gradient(dist)
+        return cls(dist=dist, gu=gu.astype(np.float32), gv=gv.astype(np.float32), u0=u0, v0=v0)
+
+    def lookup(self, uv: np.ndarray):
+        """(n, 2) pixel coordinates -> distance (n,) and gradient (n, 2), pixels."""
+        h, w = self.dist.shape
+        u = uv[:, 0] - self.u0
+        v = uv[:, 1] - self.v0
+        ui = np.clip(np.rint(u).astype(np.int64), 0, w - 1)
+        vi = np.clip(np.rint(v).astype(np.int64), 0, h - 1)
+        d = self.dist[vi, ui].astype(np.float64)
+        g = np.stack([self.gu[vi, ui], self.gv[vi, ui]], axis=1).astype(np.float64)
+        # beyond the window: add the distance to the window (the gradient points outwards there)
+        du = np.maximum(np.maximum(-u, u - (w - 1)), 0.0)
+        dv = np.maximum(np.maximum(-v, v - (h - 1)), 0.0)
+        out = (du > 0) | (dv > 0)
+        if np.any(out):
+            d[out] += np.hypot(du[out], dv[out])
+            g[out, 0] = np.sign(u[out] - (w - 1) / 2) * (du[out] > 0)
+            g[out, 1] = np.sign(v[out] - (h - 1) / 2) * (dv[out] > 0)
+        return d, g
+
+
+@dataclass
+class Background:
+    """The static reference frame: what the camera sees without hands (the desk).
+
+    depth: (H, W) float32 metres, 0 where unknown. threshold_m: preprocessing's background
+    difference threshold: a skin point nearer the background than this is cut away with the
+    background (a fingertip on the desk), so it can have no measurement and no silhouette.
+    """
+
+    depth: np.ndarray
+    threshold_m: float
+
+    def at(self, uv: np.ndarray) -> np.ndarray:
+        """(n, 2) pixel coordinates -> (n,) background depth (0 = unknown or outside the image)."""
+        H, W = self.depth.shape
+        u = np.rint(uv[:, 0]).astype(np.int64)
+        v = np.rint(uv[:, 1]).astype(np.int64)
+        inside = (u >= 0) & (u < W) & (v >= 0) & (v < H)
+        out = np.zeros(len(uv))
+        out[inside] = self.depth[v[inside], u[inside]]
+        return out
+
+    def observable(self, X: np.ndarray, K: np.ndarray) -> np.ndarray:
+        """(n, 3) camera-frame points -> (n,) bool: far enough in front of the background."""
+        z = np.maximum(X[:, 2], 1e-3)
+        uv = np.stack([K[0, 0] * X[:, 0] / z + K[0, 2], K[1, 1] * X[:, 1] / z + K[1, 2]], axis=1)
+        bg = self.at(uv)
+        return (bg <= 0) | (X[:, 2] < bg - self.threshold_m)
+
+
+@dataclass
+class HandData:
+    """points: (n, 3) float64 camera frame metres; normals: (n, 3) unit, towards the camera;
+    silhouette: where the image shows hands (None: no silhouette term)."""
+
+    points: np.ndarray
+    normals: np.ndarray
+    tree: cKDTree
+    silhouette: Silhouette | None = None
+    background: Background | None = None
+    boundary: np.ndarray | None = None      # (n,) bool: the point lies on the outline of the data
+
+    @classmethod
+    def from_points(cls, points: np.ndarray, normals: np.ndarray | None = None) -> "HandData":
+        points = np.asarray(points, dtype=np.float64)
+        if points.ndim != 2 or points.shape[1] != 3 or len(points) < 10:
+            raise ValueError(f"points must be (n, 3) with n >= 10, got {points.shape}")
+        if normals is None:
+            normals = _normals_by_neighbours(points)
+        return cls(points=points, normals=normals, tree=cKDTree(points))
+
+    @classmethod
+    def from_depth(cls, points: np.ndarray, pixels: np.ndarray, depth: np.ndarray, K: np.ndarray,
+                   silhouette: Silhouette | None = None, background: Background | None = None) -> "HandData":
+        """Normals from the filtered depth image around each point's pixel.
+
+        points: (n, 3) camera frame; pixels: (n, 2) int (u, v); depth: (H, W) float32 metres.
+        """
+        normals = depth_normals(pixels, depth, K)
+        # Outline points: the sensor loses the last pixels before a depth edge, so the nearest
+        # measurement to a model point beyond the outline is not its true partner.
+        valid = (depth > 0).astype(np.uint8)
+        inner = cv2.erode(valid, np.ones((3, 3), np.uint8), iterations=2)
+        boundary = inner[pixels[:, 1], pixels[:, 0]] == 0
+        bad = ~np.isfinite(normals).all(axis=1)
+        if np.any(bad):
+            normals[bad] = -points[bad] / np.linalg.norm(points[bad], axis=1, keepdims=True)
+        return cls(points=np.asarray(points, float), normals=normals, tree=cKDTree(points), silhouette=silhouette,
+                   background=background, boundary=boundary)
+
+
+def depth_normals(pixels: np.ndarray, depth: np.ndarray, K: np.ndarray, step: int = 2) -> np.ndarray:
+    """(n, 3) unit normals towards the camera from central differences of the depth image.
+
+    A neighbour with no depth (0) or across a depth jump is replaced by the centre pixel, so edge
+    pixels get one-sided differences; where neither side helps the normal is NaN.
+    """
+    H, W = depth.shape
+    u = pixels[:, 0].astype(np.int64)
+    v = pixels[:, 1].astype(np.int64)
+    fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+
+    def back(uu, vv):
+        uu = np.clip(uu, 0, W - 1)
+        vv = np.clip(vv, 0, H - 1)
+        z = depth[vv, uu].astype(np.float64)
+        return np.stack([(uu - cx) * z / fx, (vv - cy) * z / fy, z], axis=1), z
+
+    c, zc = back(u, v)
+    out = []
+    for du, dv in ((step, 0), (0, step)):
+        a, za = back(u + du, v + dv)
+        b, zb = back(u - du, v - dv)
+        ok_a = (za > 0) & (np.abs(za - zc) < 0.01)
+        ok_b = (zb > 0) & (np.abs(zb - zc) < 0.01)
+        a = np.where(ok_a[:, None], a, c)
+        b = np.where(ok_b[:, None], b, c)
+        out.append(a - b)
+    n = np.cross(out[0], out[1])
+    norm = np.linalg.norm(n, axis=1, keepdims=True)
+    n = np.where(norm > 1e-12, n / np.maximum(norm, 1e-12), np.nan)
+    flip = np.einsum("ij,ij->i", n, c) > 0
+    n[flip] *= -1
+    return n
+
+
+def _normals_by_neighbours(points: np.ndarray, k: int = 12) -> np.ndarray:
+    """Normals by PCA of the k nearest neighbours (no depth image at hand), towards the camera."""
+    tree = cKDTree(points)
+    _, nb = tree.query(points, k=min(k, len(points)))
+    P = points[nb] - points[nb].mean(axis=1, keepdims=True)
+    C = np.einsum("nki,nkj->nij", P, P)
+    _, vec = np.linalg.eigh(C)
+    n = vec[:, :, 0]
+    flip = np.einsum("ij,ij->i", n, points) > 0
+    n[flip] *= -1
+    return n
+
+
+def visible_vertices(V: np.ndarray, N: np.ndarray, K: np.ndarray, cell_px: float = 2.5,
+                     tolerance_m: float = 0.003, min_facing: float = 0.15) -> np.ndarray:
+    """Indices of the vertices the camera sees.
+
+    V: (n, 3) vertices, camera frame; N: (n, 3) their normals; K: (3, 3).
+    1. facing the camera, not at a grazing angle: n . (-x / |x|) > min_facing (camera at the
+       origin; grazing surface is where a sensor measures nothing);
+    2. not hidden: within tolerance_m of the nearest facing vertex that projects into the same
+       coarse image cell (cell_px pixels square).
+    """
+    facing = np.flatnonzero(np.einsum("ij,ij->i", N, V) < -min_facing * np.linalg.norm(V, axis=1))
+    P = V[facing]
+    z = P[:, 2]
+    ok = z > 1e-3
+    facing, P, z = facing[ok], P[ok], z[ok]
+    u = (K[0, 0] * P[:, 0] / z + K[0, 2]) / cell_px
+    v = (K[1, 1] * P[:, 1] / z + K[1, 2]) / cell_px
+    cu = np.floor(u).astype(np.int64)
+    cv = np.floor(v).astype(np.int64)
+    cu -= cu.min()
+    cv -= cv.min()
+    key = cv * (cu.max() + 1) + cu
+    zmin = np.full(key.max() + 1, np.inf)
+    np.minimum.at(zmin, key, z)
+    return facing[z <= zmin[key] + tolerance_m]

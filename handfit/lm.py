@@ -1,0 +1,359 @@
+"""Our solver (`solver="lm"`): Levenberg-Marquardt on point-to-plane pairs in both directions.
+
+Per iteration, at the current pose q (and hand scale s):
+1. skin the whole hand, its normals, and the vertices the camera sees (`visible_vertices`);
+2. model-to-data pairs: visible model samples -> nearest measurement, residual along the
+   measurement's normal (point-to-plane converges in a few steps where point-to-point slides);
+3. data-to-model pairs: measurement samples -> nearest visible model vertex, residual along the
+   model normal (pulls in fingers the model has not yet reached);
+4. priors, as residuals: a temporal prior towards the previous frame, the small finger twists
+   towards zero, joint limits (soft, plus clamping), fingers that must not interpenetrate
+   (neighbouring joint centres at least a finger's width apart) and, when the scale is
+   estimated, the scale towards 1;
+5. robust (Huber) weights, the damped normal equations (J^T W J + mu diag) dq = -J^T W r, the step
+   accepted if it lowers the cost on the same pairs (mu shrinks) or rejected (mu grows).
+
+The hand's overall scale s multiplies the hand about its wrist (exactly what HandShape.scale does
+to the generated hand), so it enters as one extra column: dx/ds = x_1 - t, with x_1 the point at
+scale 1 and t the wrist.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from .fitdata import HandData, visible_vertices
+from .mesh import vertex_normals
+from .model import HandModel
+
+# Neighbouring fingers: their PIP, DIP and tip centres must stay a finger's width apart.
+_COLLISION_PAIRS = [(a, b, j) for a, b in (("index", "middle"), ("middle", "ring"), ("ring", "little"))
+                    for j in ("pip", "dip", "tip")]
+_COLLISION_NAMES = sorted({f"{f}_{j}" for a, b, j in _COLLISION_PAIRS for f in (a, b)})
+
+
+@dataclass(frozen=True)
+class LMConfig:
+    """Every tolerance of the LM solver (metres, radians)."""
+
+    iterations: int = 6
+    data_samples: int = 800
+    sigma_m: float = 0.002            # a residual of this size costs 1
+    huber_m: float = 0.004            # beyond this a pair's weight falls off as 1/|r|
+    tangent_weight: float = 0.5       # weight of a pair's offset along the surface (normal: 1)
+    d2m_tangent_weight: float = 0.05  # the same for data->model pairs (see the step)
+    max_pair_m: float = 0.03          # pairs further apart are not the same surface
+    min_facing: float = 0.15          # model->data pairs only where n . view > this (not grazing)
+    inlier_m: float = 0.008           # for the coverage figures that make the confidence
+    damping: float = 1e-3
+    # A step larger than these costs as much as a pair off by sigma_m: a trust region with units,
+    # which keeps DOFs the data hardly sees from taking wild steps.
+    step_sigma_palm_t: float = 0.02
+    step_sigma_palm_r: float = 0.2
+    step_sigma_finger: float = 0.25
+    step_sigma_scale: float = 0.05
+    temporal_sigma_palm_t: float = 0.03
+    temporal_sigma_palm_r: float = 0.25
+    temporal_sigma_finger: float = 0.8
+    twist_sigma: float = 0.1
+    dip_pip_ratio: float = 0.67        # the DIP follows the PIP (one tendon drives both)
+    dip_coupling_sigma: float = 0.15
+    silhouette_samples: int = 300
+    silhouette_weight: float = 1.0
+    desk_tolerance_m: float = 0.003     # skin may sink this far into the desk (soft pad, noise)
+    limit_sigma: float = 0.02
+    collision_min_m: float = 0.015
+    collision_sigma_m: float = 0.002
+    scale_sigma: float = 0.08
+    scale_range: tuple[float, float] = (0.8, 1.25)
+
+
+@dataclass
+class FitResult:
+    """q: (30,) pose; scale: overall scale factor; residual_m: eq. 11 over the visible vertices;
+    iterations: steps taken; history: residual_m before each step and after the last;
+    m2d_inliers / d2m_inliers: fractions of pairs within LMConfig.inlier_m."""
+
+    q: np.ndarray
+    scale: float
+    residual_m: float
+    iterations: int
+    history: list[float] = field(default_factory=list)
+    m2d_inliers: float = 0.0
+    d2m_inliers: float = 0.0
+    accepted: int = 0
+
+
+def scaled(V: np.ndarray, q: np.ndarray, s: float) -> np.ndarray:
+    """Points of a hand of scale s: s (x - t) + t about the wrist t = q[:3]."""
+    t = q[:3]
+    return s * (V - t) + t
+
+
+def _huber(r: np.ndarray, h: float) -> np.ndarray:
+    a = np.abs(r)
+    return np.where(a <= h, 1.0, h / np.maximum(a, 1e-12))
+
+
+class LMSolver:
+    """Levenberg-Marquardt fitting of one HandModel to one hand's data (see the module doc)."""
+
+    def __init__(self, model: HandModel, cfg: LMConfig | None = None):
+        self.model = model
+        self.cfg = cfg or LMConfig()
+        c = self.cfg
+        lim = model.limits
+        self._lo, self._hi = lim[:, 0], lim[:, 1]
+        sig = np.full(30, c.temporal_sigma_finger)
+        sig[:3] = c.temporal_sigma_palm_t
+        sig[3:6] = c.temporal_sigma_palm_r
+        self._temporal_w = 1.0 / sig
+        step = np.full(31, c.step_sigma_finger)
+        step[:3], step[3:6], step[30] = c.step_sigma_palm_t, c.step_sigma_palm_r, c.step_sigma_scale
+        self._step_w = 1.0 / step ** 2
+        names = model.dof_names
+        self._twist = np.array([i for i, n in enumerate(names) if n.endswith("tm_twist") and not n.startswith("thumb")])
+        fingers = ("index", "middle", "ring", "little")
+        self._dip = np.array([names.index(f"{f}_dip_flex") for f in fingers])
+        self._pip = np.array([names.index(f"{f}_pip_flex") for f in fingers])
+
+    def solve(self, data: HandData, q0: np.ndarray, K: np.ndarray, rng: np.random.Generator, *,
+              q_prev: np.ndarray | None = None, scale: float = 1.0, estimate_scale: bool = False,
+              iterations: int | None = None, rigid_first: int = 0) -> FitResult:
+        """Fit from q0. rigid_first: the first so many steps move the palm only (initialisation)."""
+        c = self.cfg
+        m = self.model
+        q = m.clamp(np.asarray(q0, dtype=float))
+        s = float(scale)
+        n_par = 31 if estimate_scale else 30
+        mu = c.damping
+        history: list[float] = []
+        n_iter = c.iterations if iterations is None else iterations
+        stats = (0.0, 0.0)
+        accepted = 0
+
+        def optimise_fingers(it: int) -> bool:
+            # From far away, rigid steps first: otherwise the fingers bend to explain a misplaced palm.
+            return it >= rigid_first
+
+        for it in range(n_iter + 1):
+            # 1. the posed hand and what the camera sees of it.
+            V1 = m.vertices(q)
+            V = scaled(V1, q, s)
+            N = vertex_normals(V1, m.faces, m._incidence)
+            # vis: not hidden, facing the camera at least a little (grazing included): every
+            # measurement has its partner among these. The model->data pairs use the subset that
+            # faces the camera clearly (`strict`), since a sensor loses grazing surface.
+            vis = visible_vertices(V, N, K, min_facing=-0.05)
+            if data.background is not None:     # a fingertip on the desk was cut away with it
+                vis = vis[data.background.observable(V[vis], K)]
+            if len(vis) < 20:
+                break
+            facing = -np.einsum("ij,ij->i", N[vis], V[vis]) / np.linalg.norm(V[vis], axis=1)
+            strict = np.flatnonzero(facing > c.min_facing)
+            # 2. model -> data: every clearly visible vertex.
+            d1, j1 = data.tree.query(V[vis[strict]])
+            history.append(float(np.mean(d1)))
+            ok1 = d1 < c.max_pair_m
+            if data.boundary is not None:        # an outline point is nobody's true partner
+                ok1 &= ~data.boundary[j1]
+            # 3. data -> model.
+            ds = rng.choice(len(data.points), min(c.data_samples, len(data.points)), replace=False)
+            d2, k2 = cKDTree(V[vis]).query(data.points[ds])
+            ok2 = d2 < c.max_pair_m
+            stats = (float(np.mean(d1 < c.inlier_m)), float(np.mean(d2 < c.inlier_m)))
+            if it == n_iter:
+                break
+            Jv = m.jacobian(q, vis)
+            Jv[:, :, 3:] *= s
+            if estimate_scale:
+                Jv = np.concatenate([Jv, (V1[vis] - q[:3])[:, :, None]], axis=2)
+            if not optimise_fingers(it):
+                Jv[:, :, 6:30] = 0.0
+            A_sil, r_sil, sil_idx = self._silhouette_rows(data, q, s, V1, V, K, rng, n_par, it)
+            rows = np.concatenate([strict[ok1], k2[ok2]])      # into vis
+            pj, pd = j1[ok1], ds[ok2]
+            target = np.concatenate([data.points[pj], data.points[pd]])
+            idx = vis[rows]
+            J = Jv[rows]
+            # Residual metric: the full offset, with its component along the surface normal
+            # weighted 1 and the tangential part `tangent_weight`. Pure point-to-plane lets a
+            # point slide along its plane: a model too small (or a finger too short) is then not
+            # pulled out to the edge of the data, while the silhouette keeps pushing it in.
+            # Normals from the model, not the data: depth noise makes data normals unreliable.
+            nrm = N[idx]
+            # Data->model pairs are point-to-plane only: a measurement's nearest vertex is a few
+            # millimetres off along the surface by the mesh's sampling alone, and near the outline
+            # always inwards, which would shrink the hand.
+            tw = np.concatenate([np.full(ok1.sum(), np.sqrt(c.tangent_weight)), np.full(ok2.sum(), np.sqrt(c.d2m_tangent_weight))])
+            M = tw[:, None, None] * np.eye(3) + (1.0 - tw)[:, None, None] * nrm[:, :, None] * nrm[:, None, :]
+            A = (M @ J).reshape(-1, n_par) / c.sigma_m                                  # (3p, n_par)
+            e = np.einsum("nij,nj->ni", M, V[idx] - target) / c.sigma_m                 # (p, 3)
+            w = np.repeat(_huber(np.linalg.norm(e, axis=1), c.huber_m / c.sigma_m), 3)
+            r = e.reshape(-1)
+            H = (A * w[:, None]).T @ A
+            g = A.T @ (w * r)
+            cost = 0.5 * np.sum(w * r * r)
+            if A_sil is not None:
+                H += A_sil.T @ A_sil
+                g += A_sil.T @ r_sil
+                cost += 0.5 * r_sil @ r_sil
+            # 4. priors.
+            Hp, gp, cp = self._priors(q, s, q_prev, estimate_scale)
+            H += Hp
+            g += gp
+            cost += cp
+            # 5. damped step, accepted if it lowers the cost on these pairs.
+            diag = np.diag(H).copy()
+            for _ in range(3):
+                step = np.linalg.solve(H + mu * np.diag(diag) + np.diag(self._step_w[:n_par]), -g)
+                q_new = np.clip(q + step[:30], self._lo, self._hi)
+                s_new = float(np.clip(s + step[30], *c.scale_range)) if estimate_scale else s
+                Vn = scaled(m.points(q_new, idx), q_new, s_new)
+                rn = np.einsum("nij,nj->ni", M, Vn - target).reshape(-1) / c.sigma_m
+                cost_new = (0.5 * np.sum(w * rn * rn) + self._priors(q_new, s_new, q_prev, estimate_scale, cost_only=True)
+                            + self._silhouette_cost(data, q_new, s_new, sil_idx, K))
+                if cost_new <= cost:
+                    accepted += 1
+                    q, s = q_new, s_new
+                    mu = max(mu / 3.0, 1e-7)
+                    break
+                mu *= 5.0
+        residual = history[-1] if history else float("inf")
+        return FitResult(q=q, scale=s, residual_m=residual, iterations=max(len(history) - 1, 0),
+                         history=history, m2d_inliers=stats[0], d2m_inliers=stats[1], accepted=accepted)
+
+    def _silhouette_rows(self, data, q, s, V1, V, K, rng, n_par, it):
+        """Silhouette and desk terms on a sample of skin points, seen or hidden.
+
+        - silhouette: a point that projects off the hands' pixels (and is not so near the desk
+          that preprocessing would have cut it away with the background) costs its image
+          distance to the nearest hand pixel, in metres at its depth: a finger can not hide
+          where the camera sees desk;
+        - desk: a point behind the background surface (inside the desk) costs its depth beyond it.
+        Linearised through the projection (Gauss-Newton): dr/dq = grad(dist) . d(u, v)/dx . L.
+        """
+        c = self.cfg
+        if c.silhouette_samples <= 0 or (data.silhouette is None and data.background is None):
+            return None, None, None
+        m = self.model
+        idx = rng.choice(len(V), min(c.silhouette_samples, len(V)), replace=False)
+        idx = np.union1d(idx, m.fingertip_index)
+        rows, res = self._outside_terms(data, V[idx], K, want_rows=True)
+        if rows is None:
+            return None, None, None
+        keep, dirs, r = rows
+        idx = idx[keep]
+        J = m.jacobian(q, idx)
+        J[:, :, 3:] *= s
+        if n_par == 31:
+            J = np.concatenate([J, (V1[idx] - q[:3])[:, :, None]], axis=2)
+        A = np.einsum("ni,nij->nj", dirs, J) / c.sigma_m
+        r = r / c.sigma_m
+        w = np.sqrt(_huber(r, c.huber_m / c.sigma_m) * c.silhouette_weight)
+        return A * w[:, None], r * w, idx
+
+    def _outside_terms(self, data, X, K, want_rows=False):
+        """Residuals (metres) of the silhouette and desk terms for points X (n, 3).
+
+        Returns ((keep (k,) indices into X, dirs (k, 3) dr/dx, r (k,)), cost) or (None, 0.0).
+        """
+        c = self.cfg
+        z = np.maximum(X[:, 2], 1e-3)
+        fx, fy = K[0, 0], K[1, 1]
+        uv = np.stack([fx * X[:, 0] / z + K[0, 2], fy * X[:, 1] / z + K[1, 2]], axis=1)
+        keeps, dirs, rs = [], [], []
+        bg = data.background
+        bgz = bg.at(uv) if bg is not None else np.zeros(len(X))
+        if data.silhouette is not None:
+            d, grad = data.silhouette.lookup(uv)
+            near_desk = (bgz > 0) & (X[:, 2] > bgz - bg.threshold_m) if bg is not None else np.zeros(len(X), bool)
+            out = np.flatnonzero((d > 0.5) & ~near_desk)
+            if len(out):
+                zz, XX = z[out], X[out]
+                du = np.stack([fx / zz, np.zeros_like(zz), -fx * XX[:, 0] / zz ** 2], axis=1)
+                dv = np.stack([np.zeros_like(zz), fy / zz, -fy * XX[:, 1] / zz ** 2], axis=1)
+                px2m = zz / fx
+                keeps.append(out)
+                dirs.append((grad[out, :1] * du + grad[out, 1:] * dv) * px2m[:, None])
+                rs.append(d[out] * px2m)
+        if bg is not None:
+            inside = np.flatnonzero((bgz > 0) & (X[:, 2] > bgz + c.desk_tolerance_m))
+            if len(inside):
+                keeps.append(inside)
+                dirs.append(np.tile([0.0, 0.0, 1.0], (len(inside), 1)))
+                rs.append(X[inside, 2] - bgz[inside] - c.desk_tolerance_m)
+        if not keeps:
+            return None, 0.0
+        r = np.concatenate(rs)
+        rn = r / c.sigma_m
+        cost = 0.5 * float(np.sum(_huber(rn, c.huber_m / c.sigma_m) * c.silhouette_weight * rn * rn))
+        return (np.concatenate(keeps), np.concatenate(dirs), r), cost
+
+    def _silhouette_cost(self, data, q, s, idx, K) -> float:
+        """The silhouette and desk terms' cost at another pose, on the same points."""
+        if idx is None:
+            return 0.0
+        X = scaled(self.model.points(q, idx), q, s)
+        return self._outside_terms(data, X, K)[1]
+
+    def _priors(self, q, s, q_prev, estimate_scale, cost_only=False):
+        """Prior residuals as (H, g, cost) additions, or the cost alone."""
+        c = self.cfg
+        n = 31 if estimate_scale else 30
+        H = np.zeros((n, n))
+        g = np.zeros(n)
+        cost = 0.0
+        # temporal prior
+        if q_prev is not None:
+            r = (q - q_prev) * self._temporal_w
+            cost += 0.5 * r @ r
+            if not cost_only:
+                H[np.arange(30), np.arange(30)] += self._temporal_w ** 2
+                g[:30] += self._temporal_w * r
+        # finger twists towards zero
+        r = q[self._twist] / c.twist_sigma
+        cost += 0.5 * r @ r
+        if not cost_only:
+            H[self._twist, self._twist] += 1.0 / c.twist_sigma ** 2
+            g[self._twist] += r / c.twist_sigma
+        # DIP-PIP coupling: where the distal phalanx is seen end-on its angle is unobservable
+        r = (q[self._dip] - c.dip_pip_ratio * q[self._pip]) / c.dip_coupling_sigma
+        cost += 0.5 * r @ r
+        if not cost_only:
+            k = 1.0 / c.dip_coupling_sigma
+            for a, b, rr in zip(self._dip, self._pip, r):
+                row = np.zeros(n)
+                row[a], row[b] = k, -c.dip_pip_ratio * k
+                H += np.outer(row, row)
+                g += row * rr
+        # soft limits (the hard clamp keeps q inside; this keeps steps from pushing against it)
+        over = np.maximum(q - self._hi, 0) + np.minimum(q - self._lo, 0)
+        cost += 0.5 * np.sum((over / c.limit_sigma) ** 2)
+        # interpenetration of neighbouring fingers
+        P, Jp = self.model.joint_jacobian(q, _COLLISION_NAMES)
+        P = scaled(P, q, s)
+        pos = {nm: i for i, nm in enumerate(_COLLISION_NAMES)}
+        for a, b, j in _COLLISION_PAIRS:
+            ia, ib = pos[f"{a}_{j}"], pos[f"{b}_{j}"]
+            d = P[ia] - P[ib]
+            dist = np.linalg.norm(d)
+            gap = c.collision_min_m * s - dist
+            if gap <= 0:
+                continue
+            r = gap / c.collision_sigma_m
+            cost += 0.5 * r * r
+            if not cost_only:
+                u = d / max(dist, 1e-9)
+                row = -(u @ (Jp[ia] - Jp[ib])) * np.r_[np.ones(3), np.full(27, s)] / c.collision_sigma_m
+                H[:30, :30] += np.outer(row, row)
+                g[:30] += row * r
+        if estimate_scale:
+            r = (s - 1.0) / c.scale_sigma
+            cost += 0.5 * r * r
+            if not cost_only:
+                H[30, 30] += 1.0 / c.scale_sigma ** 2
+                g[30] += r / c.scale_sigma
+        return cost if cost_only else (H, g, cost)

@@ -1,0 +1,584 @@
+"""Preprocessing: from one depth image to the measured points of at most two hands.
+
+The paper (section 4) subtracts a static reference frame and smooths the range data with a 3x3
+Gaussian "to remove the spurious outliers near the rim of the hand and to reduce the 3D measurement
+noise". This module does that and the parts the paper leaves implicit:
+
+1. foreground: pixels nearer than the reference frame by more than a threshold, or, without a
+   reference frame (a real sensor with a body behind the hand), the nearest blob: pixels within a
+   depth band behind the nearest valid depth;
+2. a depth-continuity condition: of two neighbours more than a jump apart the farther is removed,
+   so a hand in front of the body is no longer connected to it;
+3. flying pixels (depth far from the 3x3 median, the mixed pixels a structured-light sensor
+   produces at a depth edge) and the 1-pixel rim are removed;
+4. connected regions (4-connected); regions smaller than the speckle size are dropped;
+5. at most two hands: the largest regions above the minimum hand area (or, in nearest-blob mode,
+   the nearest plausible one), the forearm cut off (nearest-blob mode); a single region holding
+   two touching hands is split; regions are matched to the previous frame's tracks (nearest
+   centroid) so that track ids and left/right labels persist;
+6. the 3x3 Gaussian, as a normalised convolution restricted to each hand's own pixels, so that
+   missing pixels (zeros), the other hand and the body never bleed into a hand's depth;
+7. back-projection into camera-frame points, x = (u - cx) z / fx, y = (v - cy) z / fy.
+
+The Gaussian comes after segmentation here (the paper applies it first) because only then can it
+be restricted to one surface; on a single smooth surface the two orders give the same depth.
+
+Left and right: with two hands the one on the image's left is "left" (in the `top` and `front`
+camera presets the typist sits at the bottom of the image, so the left hand is on the image's left;
+`PreprocessConfig.left_is_image_left=False` flips this for a camera facing the typist). A single hand
+keeps the label of the track it continues; a new single hand is labelled by which half of the image
+its centroid is in. The tracker knows better once it has fitted the model and can override a label
+with `Preprocessor.set_label`; the override persists for that track.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field, fields
+from typing import Literal
+
+import cv2
+import numpy as np
+
+HandLabel = Literal["left", "right"]
+
+
+@dataclass(frozen=True)
+class PreprocessConfig:
+    """All thresholds of preprocessing (metres, pixels).
+
+    z_min_m, z_max_m: the range of depths treated as measurements at all.
+    background_threshold_m: a pixel is foreground where it is nearer than the reference frame by
+        more than this (structured-light noise is ~1-2 mm at 0.5 m; a finger is ~15 mm thick).
+    gaussian_sigma_px: sigma of the paper's 3x3 Gaussian window.
+    speckle_min_pixels: connected regions smaller than this are speckle and removed.
+    flying_jump_m: a pixel whose depth differs from its 3x3 median by more than this is a flying
+        (mixed) pixel and removed.
+    rim_erosion_px: the rim of the foreground eroded by this many pixels (0 = none).
+    continuity_jump_m: 4-neighbours whose depths differ by more than this are not connected.
+    nearest_percentile: without a reference frame, the nearest depth is this percentile of the
+        valid depths (robust against a few stray pixels).
+    nearest_band_m: without a reference frame, the foreground is [z_near, z_near + band]: a hand's
+        depth extent.
+    nearest_max_hands: how many blobs the nearest-blob mode returns (1: a body behind the hand
+        would otherwise yield a second "hand").
+    region_near_percentile: in nearest-blob mode, regions are ranked by this percentile of their
+        depths (the nearest region is the hand; a few stray near pixels on the body do not count).
+    forearm_cut: where to cut the forearm off a hand region: "nearest" (default: only in
+        nearest-blob mode, i.e. a real sensor with the arm in view), "always" or "off". It is not
+        the default with a reference frame because four fingers held together (typing, seen from
+        above) can look as thick as a forearm.
+    forearm_search_ratio: the palm is the largest inscribed circle of the region (radius r, from
+        the distance transform, in metres); the parts of the region farther than this times r from
+        the palm centre are the candidate fingers and forearm.
+    forearm_min_thickness_ratio: the thickest candidate part is the forearm if its inscribed
+        radius is at least this times r (a finger's is much smaller).
+    wrist_cut_ratio: the forearm is cut off by a plane perpendicular to the direction palm centre
+        -> forearm, at this times r from the palm centre.
+    palm_radius_min_m, palm_radius_max_m, border_max_pixels: in nearest-blob mode a region is a
+        plausible hand when its palm radius (above) is in this range and at most this many of its
+        pixels (after the forearm cut) lie on the image border; plausible regions rank before
+        implausible ones (the body's lower torso can be nearer than the hand, and is wide and cut
+        by the border; stray fragments are thin).
+    min_hand_pixels: regions smaller than this (before and after the forearm cut) are not hands.
+    max_hands: at most this many hands per frame (1 or 2).
+    split_width_m: a single region wider than this in x (camera frame) holds two touching hands
+        and is split in two.
+    track_gate_m: a region continues a previous track only if the centroids are this close.
+    split_margin_m: a region is split along the previous tracks only if both previous centroids
+        lie within its bounding box grown by this margin.
+    left_is_image_left: with two hands, the one with the smaller image u is "left".
+    stride: back-project every stride-th pixel in u and v (1 = all pixels); masks stay full.
+    """
+
+    z_min_m: float = 0.1
+    z_max_m: float = 3.0
+    background_threshold_m: float = 0.008
+    gaussian_sigma_px: float = 0.85
+    speckle_min_pixels: int = 60
+    flying_jump_m: float = 0.012
+    rim_erosion_px: int = 0
+    continuity_jump_m: float = 0.02
+    nearest_percentile: float = 0.5
+    nearest_band_m: float = 0.14
+    nearest_max_hands: int = 1
+    region_near_percentile: float = 5.0
+    forearm_cut: Literal["off", "nearest", "always"] = "nearest"
+    forearm_search_ratio: float = 1.8
+    forearm_min_thickness_ratio: float = 0.5
+    wrist_cut_ratio: float = 1.1
+    palm_radius_min_m: float = 0.02
+    palm_radius_max_m: float = 0.055
+    border_max_pixels: int = 30
+    min_hand_pixels: int = 800
+    max_hands: int = 2
+    split_width_m: float = 0.22
+    track_gate_m: float = 0.15
+    split_margin_m: float = 0.03
+    left_is_image_left: bool = True
+    stride: int = 1
+
+    def __post_init__(self) -> None:
+        positive = ("z_max_m", "background_threshold_m", "gaussian_sigma_px", "flying_jump_m",
+                    "continuity_jump_m", "nearest_band_m", "split_width_m", "track_gate_m",
+                    "forearm_search_ratio", "forearm_min_thickness_ratio", "wrist_cut_ratio")
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if f.name in positive and not value > 0:
+                raise ValueError(f"PreprocessConfig.{f.name} must be > 0, got {value!r}")
+        if not 0 <= self.z_min_m < self.z_max_m:
+            raise ValueError(f"PreprocessConfig.z_min_m must be in [0, z_max_m), got {self.z_min_m!r}")
+        if not 0 <= self.nearest_percentile < 100:
+            raise ValueError(
+                f"PreprocessConfig.nearest_percentile must be in [0, 100), got {self.nearest_percentile!r}")
+        if not 0 <= self.region_near_percentile <= 100:
+            raise ValueError(f"PreprocessConfig.region_near_percentile must be in [0, 100], "
+                             f"got {self.region_near_percentile!r}")
+        if self.forearm_cut not in ("off", "nearest", "always"):
+            raise ValueError(f"PreprocessConfig.forearm_cut must be 'off', 'nearest' or 'always', "
+                             f"got {self.forearm_cut!r}")
+        if not 0 < self.palm_radius_min_m < self.palm_radius_max_m:
+            raise ValueError(f"PreprocessConfig.palm_radius_min_m must be in (0, palm_radius_max_m), "
+                             f"got {self.palm_radius_min_m!r}")
+        if self.max_hands not in (1, 2):
+            raise ValueError(f"PreprocessConfig.max_hands must be 1 or 2, got {self.max_hands!r}")
+        if self.nearest_max_hands not in (1, 2):
+            raise ValueError(
+                f"PreprocessConfig.nearest_max_hands must be 1 or 2, got {self.nearest_max_hands!r}")
+        for name in ("speckle_min_pixels", "min_hand_pixels", "rim_erosion_px", "stride",
+                     "border_max_pixels"):
+            value = getattr(self, name)
+            lowest = 1 if name == "stride" else 0
+            if int(value) != value or value < lowest:
+                raise ValueError(f"PreprocessConfig.{name} must be an integer >= {lowest}, got {value!r}")
+        if self.split_margin_m < 0:
+            raise ValueError(f"PreprocessConfig.split_margin_m must be >= 0, got {self.split_margin_m!r}")
+
+
+@dataclass
+class HandObservation:
+    """The measurements of one hand in one frame.
+
+    label: "left" or "right" (see the module docstring for the rule; the tracker may override).
+    points: (n, 3) float64, camera frame, metres (filtered depth, back-projected).
+    pixels: (n, 2) int64, the (u, v) image pixel of each point (u = column, v = row).
+    mask: (H, W) bool, every pixel of the hand (points may be a stride-subsample of it).
+    bbox: (u0, v0, width, height) int pixels of the mask.
+    track_id: stable across frames while the hand stays in view; a new id for a new hand.
+    """
+
+    label: HandLabel
+    points: np.ndarray
+    pixels: np.ndarray
+    mask: np.ndarray
+    bbox: tuple[int, int, int, int]
+    track_id: int
+
+    @property
+    def centroid(self) -> np.ndarray:
+        """(3,) float64 camera frame: the mean of the points."""
+        return self.points.mean(axis=0)
+
+
+@dataclass
+class Observation:
+    """What flows from preprocessing to the tracker for one frame.
+
+    hands: at most two, sorted left before right.
+    depth_filtered: (H, W) float32 metres, 0 outside the kept hands: the Gaussian-filtered depth.
+    K: (3, 3) float64 intrinsics the points were back-projected with.
+    mode: "background" (reference-frame subtraction) or "nearest" (nearest blob in a depth band).
+    """
+
+    hands: list[HandObservation]
+    depth_filtered: np.ndarray
+    K: np.ndarray
+    mode: Literal["background", "nearest"] = "background"
+
+    def hand(self, label: HandLabel) -> HandObservation | None:
+        """The hand with this label, or None."""
+        return next((h for h in self.hands if h.label == label), None)
+
+
+@dataclass
+class _Track:
+    track_id: int
+    label: HandLabel
+    centroid: np.ndarray  # (3,) camera frame, metres
+
+
+@dataclass
+class _Region:
+    """A candidate hand: its pixels (row, column index arrays) and raw depths."""
+
+    v: np.ndarray
+    u: np.ndarray
+    z: np.ndarray
+    xyz: np.ndarray = field(init=False)  # (n, 3) camera frame, unfiltered: for centroids and splits
+
+    def back_project(self, K: np.ndarray) -> None:
+        self.xyz = back_project(self.u, self.v, self.z, K)
+
+    @property
+    def centroid(self) -> np.ndarray:
+        return self.xyz.mean(axis=0)
+
+    def subset(self, keep: np.ndarray) -> "_Region":
+        part = _Region(self.v[keep], self.u[keep], self.z[keep])
+        part.xyz = self.xyz[keep]
+        return part
+
+
+def back_project(u: np.ndarray, v: np.ndarray, z: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """Pixels and depths to camera-frame points.
+
+    u, v: (n,) pixel column and row; z: (n,) metres; K: (3, 3) intrinsics.
+    Returns (n, 3) float64, camera frame, metres: x = (u - cx) z / fx, y = (v - cy) z / fy.
+    """
+    K = _check_K(K)
+    z = np.asarray(z, dtype=np.float64)
+    x = (np.asarray(u, dtype=np.float64) - K[0, 2]) * z / K[0, 0]
+    y = (np.asarray(v, dtype=np.float64) - K[1, 2]) * z / K[1, 1]
+    return np.stack([x, y, z], axis=-1)
+
+
+def project(points: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """Camera-frame points (n, 3) metres to (n, 2) float64 pixel coordinates (u, v)."""
+    K = _check_K(K)
+    points = np.asarray(points, dtype=np.float64)
+    if points.ndim != 2 or points.shape[1] != 3:
+        raise ValueError(f"points must have shape (n, 3), got {points.shape}")
+    z = points[:, 2]
+    return np.stack([K[0, 0] * points[:, 0] / z + K[0, 2], K[1, 1] * points[:, 1] / z + K[1, 2]], axis=-1)
+
+
+def _check_K(K: np.ndarray) -> np.ndarray:
+    K = np.asarray(K, dtype=np.float64)
+    if K.shape != (3, 3):
+        raise ValueError(f"K must have shape (3, 3), got {K.shape}")
+    if not (K[0, 0] > 0 and K[1, 1] > 0):
+        raise ValueError(f"K must have positive focal lengths fx, fy, got {K[0, 0]}, {K[1, 1]}")
+    return K
+
+
+def _check_depth(name: str, depth: np.ndarray, shape: tuple[int, int] | None = None) -> np.ndarray:
+    depth = np.asarray(depth)
+    if depth.ndim != 2:
+        raise ValueError(f"{name} must be a 2D (H, W) array of metres, got shape {depth.shape}")
+    if shape is not None and depth.shape != shape:
+        raise ValueError(f"{name} must have the depth image's shape {shape}, got {depth.shape}")
+    if not np.issubdtype(depth.dtype, np.floating):
+        raise ValueError(f"{name} must be float metres (got dtype {depth.dtype}); convert raw units first")
+    # NaN and inf fail every range comparison below, so they count as missing without a copy.
+    return depth.astype(np.float32, copy=False)
+
+
+def normalized_gaussian(depth: np.ndarray, mask: np.ndarray, sigma_px: float) -> np.ndarray:
+    """The 3x3 Gaussian over the pixels of mask only (a normalised convolution).
+
+    depth: (H, W) float32 metres; mask: (H, W) bool. Each output pixel is the Gaussian-weighted mean
+    of the masked pixels of its 3x3 window, so zeros and pixels of other surfaces do not pull it.
+    Returns (H, W) float32, 0 outside the mask.
+    """
+    m = mask.astype(np.float32)
+    num = cv2.GaussianBlur(np.where(mask, depth, 0).astype(np.float32), (3, 3), sigma_px,
+                           borderType=cv2.BORDER_CONSTANT)
+    den = cv2.GaussianBlur(m, (3, 3), sigma_px, borderType=cv2.BORDER_CONSTANT)
+    out = np.zeros_like(num)
+    np.divide(num, den, out=out, where=mask & (den > 0))
+    return out
+
+
+class Preprocessor:
+    """Depth images to hand observations, frame after frame (it keeps the tracks between frames)."""
+
+    def __init__(self, cfg: PreprocessConfig | None = None) -> None:
+        self.cfg = cfg or PreprocessConfig()
+        self._tracks: list[_Track] = []
+        self._next_id = 0
+
+    def reset(self) -> None:
+        """Forget the tracks (a new sequence starts)."""
+        self._tracks = []
+        self._next_id = 0
+
+    def set_label(self, track_id: int, label: HandLabel) -> None:
+        """Override the left/right label of a track (the tracker knows better after fitting)."""
+        if label not in ("left", "right"):
+            raise ValueError(f"label must be 'left' or 'right', got {label!r}")
+        for t in self._tracks:
+            if t.track_id == track_id:
+                t.label = label
+                return
+        raise ValueError(f"track_id {track_id} is not a current track")
+
+    # ----------------------------------------------------------------------------------------
+    def process(self, depth: np.ndarray, K: np.ndarray, background: np.ndarray | None = None) -> Observation:
+        """One frame.
+
+        depth: (H, W) float32 metres, 0 (or NaN) = no measurement.
+        K: (3, 3) float64 pinhole intrinsics.
+        background: (H, W) float metres, the static reference frame (0 = no measurement there),
+            or None for the nearest-blob mode.
+        """
+        cfg = self.cfg
+        depth = _check_depth("depth", depth)
+        K = _check_K(K)
+        if background is not None:
+            background = _check_depth("background", background, depth.shape)
+        valid = (depth > cfg.z_min_m) & (depth < cfg.z_max_m)
+
+        # 1. Foreground.
+        if background is not None:
+            mode = "background"
+            bg_valid = (background > cfg.z_min_m) & (background < cfg.z_max_m)
+            # Where the reference frame has no measurement, anything valid may be a hand.
+            fg = valid & (~bg_valid | (depth < background - cfg.background_threshold_m))
+        else:
+            mode = "nearest"
+            fg = valid.copy()
+            if valid.any():
+                z_near = float(np.percentile(depth[valid], cfg.nearest_percentile))
+                fg &= depth <= z_near + cfg.nearest_band_m
+
+        # Steps 2-3 work on the foreground's bounding box only (a hand is a small part of a frame);
+        # a 2-pixel margin keeps the 3x3 windows at the box's edge unchanged.
+        bu, bv, bw, bh = cv2.boundingRect(fg.astype(np.uint8))
+        v0, u0 = max(bv - 2, 0), max(bu - 2, 0)
+        box = (slice(v0, min(bv + bh + 2, depth.shape[0])), slice(u0, min(bu + bw + 2, depth.shape[1])))
+        fg_box, depth_box = fg[box], depth[box]
+
+        # 2. Depth discontinuities: between two foreground 4-neighbours more than a jump apart,
+        # the farther pixel goes, so the nearer surface (the hand in front of the body) keeps its
+        # own boundary intact and the surfaces are no longer connected.
+        fg_box = fg_box & ~_far_side_of_jumps(depth_box, fg_box, cfg.continuity_jump_m)
+
+        # 3. Flying pixels and the rim. Zeros outside the foreground enter the median on purpose:
+        # a pixel with mostly empty neighbours has median 0 and goes too (an isolated rim pixel).
+        z_fg = np.where(fg_box, depth_box, 0).astype(np.float32)
+        median = cv2.medianBlur(z_fg, 3)
+        fg_box = fg_box & (np.abs(z_fg - median) <= cfg.flying_jump_m)
+        if cfg.rim_erosion_px > 0:
+            size = 2 * cfg.rim_erosion_px + 1
+            fg_box = cv2.erode(fg_box.astype(np.uint8), np.ones((size, size), np.uint8),
+                               borderType=cv2.BORDER_CONSTANT, borderValue=0).astype(bool)
+
+        # 4. Regions (4-connected, so no diagonal step leaks across a cut); speckle dropped.
+        regions = self._regions(depth_box, fg_box, offset=(v0, u0)) if fg_box.size else []
+        for r in regions:
+            r.back_project(K)
+
+        # 5. At most two hands, forearms cut, split if touching, matched to the tracks.
+        cut = cfg.forearm_cut == "always" or cfg.forearm_cut == mode
+        if mode == "background":
+            regions.sort(key=lambda r: -r.z.size)
+            limit = cfg.max_hands
+            regions = [self._cut_forearm(r, K)[0] if cut else r for r in regions[:limit]]
+        else:
+            # Plausible hands first, then the nearest (see PreprocessConfig.palm_radius_min_m).
+            ranked = []
+            for r in regions:
+                r_cut, palm_r = self._cut_forearm(r, K, cut=cut)
+                on_border = int(np.count_nonzero((r_cut.u <= 0) | (r_cut.u >= depth.shape[1] - 1)
+                                                 | (r_cut.v <= 0) | (r_cut.v >= depth.shape[0] - 1)))
+                plausible = (cfg.palm_radius_min_m <= palm_r <= cfg.palm_radius_max_m
+                             and on_border <= cfg.border_max_pixels)
+                near = float(np.percentile(r.z, cfg.region_near_percentile))
+                ranked.append((not plausible, near, len(ranked), r_cut))
+            ranked.sort(key=lambda item: item[:3])
+            limit = min(cfg.max_hands, cfg.nearest_max_hands)
+            regions = [item[3] for item in ranked[:limit]]
+        regions = [r for r in regions if r.z.size >= cfg.min_hand_pixels]
+        if limit == 2 and len(regions) == 1:
+            regions = self._split(regions[0], K)
+        labelled = self._track(regions, K)
+
+        # 6. The Gaussian per hand, 7. back-projection.
+        h, w = depth.shape
+        depth_filtered = np.zeros((h, w), np.float32)
+        hands = []
+        for region, track_id, label in labelled:
+            mask = np.zeros((h, w), bool)
+            mask[region.v, region.u] = True
+            v0, v1 = int(region.v.min()), int(region.v.max()) + 1
+            u0, u1 = int(region.u.min()), int(region.u.max()) + 1
+            # A one-pixel margin so the crop's border does not change the 3x3 window.
+            a0, a1, b0, b1 = max(v0 - 1, 0), min(v1 + 1, h), max(u0 - 1, 0), min(u1 + 1, w)
+            crop = normalized_gaussian(depth[a0:a1, b0:b1], mask[a0:a1, b0:b1], cfg.gaussian_sigma_px)
+            depth_filtered[a0:a1, b0:b1][mask[a0:a1, b0:b1]] = crop[mask[a0:a1, b0:b1]]
+            keep = (region.u % cfg.stride == 0) & (region.v % cfg.stride == 0)
+            u, v = region.u[keep], region.v[keep]
+            points = back_project(u, v, depth_filtered[v, u], K)
+            hands.append(HandObservation(label=label, points=points,
+                                         pixels=np.stack([u, v], axis=1).astype(np.int64), mask=mask,
+                                         bbox=(u0, v0, u1 - u0, v1 - v0), track_id=track_id))
+        hands.sort(key=lambda hnd: 0 if hnd.label == "left" else 1)
+        return Observation(hands=hands, depth_filtered=depth_filtered, K=K, mode=mode)
+
+    # ----------------------------------------------------------------------------------------
+    def _regions(self, depth: np.ndarray, fg: np.ndarray, offset: tuple[int, int]) -> list[_Region]:
+        """The 4-connected regions of fg.
+
+        depth, fg: (h, w) crops of the frame whose top-left pixel is offset = (v0, u0).
+        Returns regions of at least speckle_min_pixels (smaller ones are speckle) and at least
+        min_hand_pixels (smaller ones cannot be hands), in full-frame pixel coordinates.
+        """
+        cfg = self.cfg
+        n, labels, stats, _ = cv2.connectedComponentsWithStats(fg.astype(np.uint8), connectivity=4)
+        regions = []
+        smallest = max(cfg.speckle_min_pixels, cfg.min_hand_pixels, 1)
+        for k in np.flatnonzero(stats[:, cv2.CC_STAT_AREA] >= smallest):
+            if k == 0:
+                continue  # the background label
+            x0, y0 = stats[k, cv2.CC_STAT_LEFT], stats[k, cv2.CC_STAT_TOP]
+            ww, hh = stats[k, cv2.CC_STAT_WIDTH], stats[k, cv2.CC_STAT_HEIGHT]
+            vv, uu = np.nonzero(labels[y0:y0 + hh, x0:x0 + ww] == k)
+            vv, uu = vv + y0, uu + x0
+            regions.append(_Region(vv + offset[0], uu + offset[1], depth[vv, uu]))
+        return regions
+
+    def _cut_forearm(self, region: _Region, K: np.ndarray, cut: bool = True) -> tuple[_Region, float]:
+        """The region without the forearm, and its palm radius in metres.
+
+        The region comes back unchanged when cut is False or no part is thick enough to be a
+        forearm.
+        """
+        cfg = self.cfg
+        # 1. The region as a small mask with a 1-pixel empty border (the distance transform
+        # measures the distance to the nearest pixel outside the region).
+        v0, u0 = int(region.v.min()) - 1, int(region.u.min()) - 1
+        vv, uu = region.v - v0, region.u - u0
+        mask = np.zeros((int(vv.max()) + 2, int(uu.max()) + 2), np.uint8)
+        mask[vv, uu] = 1
+        # 2. The palm: the largest inscribed circle, in metres (a pixel spans z / fx metres).
+        radius_m = cv2.distanceTransform(mask, cv2.DIST_L2, 5)[vv, uu] * region.z / K[0, 0]
+        c = int(np.argmax(radius_m))
+        palm_r, centre = float(radius_m[c]), region.xyz[c]
+        if not cut:
+            return region, palm_r
+        # 3. The parts beyond the palm: fingers, thumb, forearm.
+        offset = region.xyz - centre
+        far = np.linalg.norm(offset, axis=1) > cfg.forearm_search_ratio * palm_r
+        if not far.any():
+            return region, palm_r
+        far_mask = np.zeros_like(mask)
+        far_mask[vv[far], uu[far]] = 1
+        _, parts = cv2.connectedComponents(far_mask, connectivity=8)
+        part_of = parts[vv, uu]
+        thickness = np.zeros(int(part_of.max()) + 1)
+        np.maximum.at(thickness, part_of[far], radius_m[far])
+        arm = int(np.argmax(thickness))
+        if thickness[arm] < cfg.forearm_min_thickness_ratio * palm_r:
+            return region, palm_r  # no forearm in view: only thin parts (fingers) beyond the palm
+        # 4. Cut perpendicular to the palm -> forearm direction, then keep the part holding the palm.
+        direction = offset[part_of == arm].mean(axis=0)
+        direction /= np.linalg.norm(direction)
+        keep = offset @ direction <= cfg.wrist_cut_ratio * palm_r
+        keep_mask = np.zeros_like(mask)
+        keep_mask[vv[keep], uu[keep]] = 1
+        _, pieces = cv2.connectedComponents(keep_mask, connectivity=8)
+        keep &= pieces[vv, uu] == pieces[vv[c], uu[c]]
+        return region.subset(keep), palm_r
+
+    def _split(self, region: _Region, K: np.ndarray) -> list[_Region]:
+        """One region that may hold two touching hands: one or two regions.
+
+        Split along the previous frame's two tracks when both of their centroids lie on this
+        region (two hands that moved together); else split in x (Otsu on the camera-frame x) when
+        the region is wider than one hand can be. Each part must still be a hand's size.
+        """
+        cfg = self.cfg
+        xy = region.xyz[:, :2]
+        parts = None
+        if len(self._tracks) == 2:
+            lo = xy.min(axis=0) - cfg.split_margin_m
+            hi = xy.max(axis=0) + cfg.split_margin_m
+            seeds = np.array([t.centroid[:2] for t in self._tracks])
+            if np.all((seeds >= lo) & (seeds <= hi)):
+                # 2-means in the x-y plane started from the previous centroids (a few Lloyd steps:
+                # the hands move little between frames).
+                for _ in range(5):
+                    d = ((xy[:, None, :] - seeds[None, :, :]) ** 2).sum(axis=2)
+                    side = np.argmin(d, axis=1)
+                    if side.min() == side.max():
+                        break
+                    seeds = np.array([xy[side == j].mean(axis=0) for j in (0, 1)])
+                parts = [side == 0, side == 1]
+        if parts is None:
+            x = xy[:, 0]
+            lo, hi = np.percentile(x, [1, 99])
+            if hi - lo > cfg.split_width_m:
+                t = _otsu_threshold(x)
+                parts = [x <= t, x > t]
+        if parts is None or min(int(p.sum()) for p in parts) < cfg.min_hand_pixels:
+            return [region]
+        return [region.subset(p) for p in parts]
+
+    def _track(self, regions: list[_Region], K: np.ndarray) -> list[tuple[_Region, int, HandLabel]]:
+        """Match regions to the previous tracks, give ids and labels, and update the tracks."""
+        cfg = self.cfg
+        cents = [r.centroid for r in regions]
+        # Greedy nearest-centroid matching within the gate (at most 2 x 2 pairs).
+        pairs = sorted(((float(np.linalg.norm(c - t.centroid)), i, j)
+                        for i, c in enumerate(cents) for j, t in enumerate(self._tracks)))
+        match: dict[int, _Track] = {}
+        used: set[int] = set()
+        for d, i, j in pairs:
+            if d <= cfg.track_gate_m and i not in match and j not in used:
+                match[i] = self._tracks[j]
+                used.add(j)
+
+        ids = []
+        for i in range(len(regions)):
+            if i in match:
+                ids.append(match[i].track_id)
+            else:
+                ids.append(self._next_id)
+                self._next_id += 1
+
+        u_mean = [float(r.u.mean()) for r in regions]
+        labels: list[HandLabel]
+        if len(regions) == 2:
+            if len(match) == 2 and match[0].label != match[1].label:
+                labels = [match[0].label, match[1].label]
+            else:
+                first_is_left = (u_mean[0] < u_mean[1]) == cfg.left_is_image_left
+                labels = ["left", "right"] if first_is_left else ["right", "left"]
+        elif len(regions) == 1:
+            if 0 in match:
+                labels = [match[0].label]
+            else:
+                on_left = (u_mean[0] < K[0, 2]) == cfg.left_is_image_left
+                labels = ["left" if on_left else "right"]
+        else:
+            labels = []
+
+        self._tracks = [_Track(ids[i], labels[i], cents[i]) for i in range(len(regions))]
+        return [(regions[i], ids[i], labels[i]) for i in range(len(regions))]
+
+
+def _far_side_of_jumps(depth: np.ndarray, fg: np.ndarray, jump_m: float) -> np.ndarray:
+    """(h, w) bool: the farther pixel of every pair of foreground 4-neighbours more than jump_m apart."""
+    z = np.where(fg, depth, 0).astype(np.float32)
+    far = np.zeros(fg.shape, bool)
+    for axis in (0, 1):
+        a = [slice(None), slice(None)]
+        b = [slice(None), slice(None)]
+        a[axis], b[axis] = slice(None, -1), slice(1, None)
+        a, b = tuple(a), tuple(b)
+        za, zb = z[a], z[b]
+        jump = fg[a] & fg[b] & (np.abs(za - zb) > jump_m)
+        far[a] |= jump & (za > zb)
+        far[b] |= jump & (zb > za)
+    return far
+
+
+def _otsu_threshold(x: np.ndarray, bins: int = 128) -> float:
+    """The threshold on 1D values x that minimises the within-class variance (Otsu)."""
+    hist, edges = np.histogram(x, bins=bins)
+    centres = 0.5 * (edges[:-1] + edges[1:])
+    w0 = np.cumsum(hist).astype(np.float64)
+    w1 = w0[-1] - w0
+    s0 = np.cumsum(hist * centres)
+    m0 = s0 / np.maximum(w0, 1)
+    m1 = (s0[-1] - s0) / np.maximum(w1, 1)
+    between = w0 * w1 * (m0 - m1) ** 2  # maximal where the within-class variance is minimal
+    return float(edges[1:][np.argmax(between[:-1])])

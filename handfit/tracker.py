@@ -1,0 +1,239 @@
+"""Tracking two hands over frames: warm starts, initialisation, confidence, loss, hand scale.
+
+For each frame the tracker takes the preprocessed hands (points per hand, labelled left/right)
+and returns one HandState per hand slot (left, right):
+
+1. a slot with a tracked hand is fitted from its previous pose (the paper's warm start; ours adds
+   a constant-velocity prediction of the palm);
+2. a slot that sees a new hand, or that lost its hand, initialises from the point cloud alone:
+   principal axes of the points give the palm's orientation up to sign, a handful of hypotheses
+   (finger direction either way along the long axis, palm facing towards or away from the camera,
+   flat or typing fingers) are each fitted rigidly then fully for a few steps, and the best kept;
+3. confidence from coverage: the fraction of visible model vertices with a measurement within a
+   few millimetres, and the fraction of measurements explained by the model; a hand whose
+   confidence stays low for a few frames is declared lost and re-initialised;
+4. the hand's overall scale is estimated online over the first second of a track (LM only), then
+   frozen and reported.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from .fitdata import Background, HandData, Silhouette, visible_vertices
+from .lm import LMConfig, LMSolver, scaled
+from .mesh import vertex_normals
+from .model import HandModel
+from .pmf import PMFConfig, PMFSolver
+
+HANDS = ("left", "right")
+
+
+@dataclass(frozen=True)
+class TrackerConfig:
+    """Thresholds of tracking (metres, seconds, frames)."""
+
+    solver: str = "lm"                 # "lm" (ours) or "pmf" (the paper's)
+    lm_iterations: int = 6
+    init_iterations: int = 8           # per hypothesis (the first 3 rigid)
+    init_refine_iterations: int = 12
+    scale_frames: int = 30             # estimate the scale over the first second at 30 fps
+    inlier_m: float = 0.008
+    confidence_lost: float = 0.35      # below this for `lost_frames` frames: lost
+    lost_frames: int = 3
+    min_points: int = 300              # fewer measurements: no hand
+    typing_pose: bool = True           # try a typing (curled) hypothesis at initialisation
+
+
+@dataclass
+class HandState:
+    """One hand slot after a frame.
+
+    label: "left" | "right"; present: a hand is tracked in this slot;
+    q: (30,) pose, camera frame (NaN when absent); scale: overall scale of the hand;
+    fingertips: (5, 3) camera frame metres, thumb to little (NaN when absent);
+    confidence: 0..1; residual_m: eq. 11 over the visible vertices; iterations; lost: this frame
+    declared the track lost; initialised: this frame started a new track; ms: fitting time.
+    """
+
+    label: str
+    present: bool = False
+    q: np.ndarray = field(default_factory=lambda: np.full(30, np.nan))
+    scale: float = 1.0
+    fingertips: np.ndarray = field(default_factory=lambda: np.full((5, 3), np.nan))
+    confidence: float = 0.0
+    residual_m: float = float("nan")
+    iterations: int = 0
+    lost: bool = False
+    initialised: bool = False
+    ms: float = 0.0
+
+
+class HandTrack:
+    """One hand slot: its model, solver and state between frames."""
+
+    def __init__(self, label: str, model: HandModel, cfg: TrackerConfig, lm_cfg: LMConfig | None,
+                 pmf_cfg: PMFConfig | None, rng: np.random.Generator):
+        self.label = label
+        self.model = model
+        self.cfg = cfg
+        self.lm = LMSolver(model, lm_cfg)
+        self.pmf = PMFSolver(model, pmf_cfg)
+        self.rng = rng
+        self.reset()
+
+    def reset(self) -> None:
+        self.q: np.ndarray | None = None
+        self.q_prev: np.ndarray | None = None
+        self.scale = 1.0
+        self.scale_frozen = False
+        self.frames = 0
+        self.low = 0
+
+    # -- one frame --------------------------------------------------------------------------
+    def update(self, data: HandData | None, K: np.ndarray) -> HandState:
+        st = HandState(label=self.label)
+        t0 = time.perf_counter()
+        if data is None:
+            if self.q is not None:
+                st.lost = True
+            self.reset()
+            return st
+        if self.q is None:
+            q, it = self.initialise(data, K)
+            st.initialised = True
+        else:
+            q0 = self.q.copy()
+            if self.q_prev is not None:      # constant-velocity prediction of the palm
+                q0[:3] += 0.5 * (self.q[:3] - self.q_prev[:3])
+            q, it = self._fit(data, q0, K, self.q)
+        conf = self.confidence(q, data, K)
+        self.q_prev, self.q = self.q, q
+        self.frames += 1
+        if self.frames >= self.cfg.scale_frames:
+            self.scale_frozen = True
+        self.low = self.low + 1 if conf < self.cfg.confidence_lost else 0
+        st.present = True
+        st.q = q.copy()
+        st.scale = self.scale
+        st.fingertips = scaled(self.model.fingertips(q), q, self.scale)
+        st.confidence = conf
+        st.residual_m = self._residual
+        st.iterations = it
+        if self.low >= self.cfg.lost_frames:
+            st.lost = True
+            self.reset()
+        st.ms = 1000.0 * (time.perf_counter() - t0)
+        return st
+
+    def _fit(self, data: HandData, q0: np.ndarray, K: np.ndarray, q_prev: np.ndarray | None,
+             iterations: int | None = None, rigid_first: int = 0):
+        if self.cfg.solver == "pmf":
+            r = self.pmf.solve(data, q0, K, self.rng, scale=self.scale, iterations=iterations)
+        else:
+            est = not self.scale_frozen
+            r = self.lm.solve(data, q0, K, self.rng, q_prev=q_prev, scale=self.scale, estimate_scale=est,
+                              iterations=self.cfg.lm_iterations if iterations is None else iterations,
+                              rigid_first=rigid_first)
+            self.scale = r.scale
+        self._residual = r.residual_m
+        return r.q, r.iterations
+
+    def confidence(self, q: np.ndarray, data: HandData, K: np.ndarray) -> float:
+        """min(model coverage, data coverage) mapped to 0..1 (see the module docstring)."""
+        m = self.model
+        V1 = m.vertices(q)
+        V = scaled(V1, q, self.scale)
+        vis = visible_vertices(V, vertex_normals(V1, m.faces, m._incidence), K)
+        if len(vis) < 20:
+            return 0.0
+        d1, _ = data.tree.query(V[vis])
+        sample = self.rng.choice(len(data.points), min(600, len(data.points)), replace=False)
+        d2, _ = cKDTree(V[vis]).query(data.points[sample])
+        cover = min(np.mean(d1 < self.cfg.inlier_m), np.mean(d2 < self.cfg.inlier_m))
+        return float(np.clip((cover - 0.5) / 0.4, 0.0, 1.0))
+
+    # -- initialisation from the point cloud ------------------------------------------------------
+    def hypotheses(self, data: HandData) -> list[np.ndarray]:
+        """Initial poses from the points' principal axes (see the module docstring)."""
+        m = self.model
+        P = data.points
+        c = P.mean(axis=0)
+        _, _, Vt = np.linalg.svd(P - c, full_matrices=False)
+        long_axis, _, normal = Vt
+        towards_cam = -c / np.linalg.norm(c)
+        if np.dot(normal, towards_cam) < 0:
+            normal = -normal
+        finger_poses = [m.rest_pose()]
+        if self.cfg.typing_pose:
+            finger_poses.append(m.pose_from(**{f"{f}_{j}": v for f in ("index", "middle", "ring", "little")
+                                              for j, v in (("mcp_flex", 0.5), ("pip_flex", 0.7), ("dip_flex", 0.4))},
+                                           thumb_tm_abd=0.5))
+        out = []
+        for y in (long_axis, -long_axis):
+            for z in (normal, -normal):         # back of the hand towards / away from the camera
+                R = np.stack([np.cross(y, z), y, z], axis=1)
+                for qf in finger_poses:
+                    T = np.eye(4)
+                    T[:3, :3] = R
+                    q = m.with_palm_transform(qf, T)
+                    # centre the visible skin on the points' centroid
+                    V = m.vertices(q)
+                    q[:3] += c - V.mean(axis=0)
+                    out.append(q)
+        return out
+
+    def initialise(self, data: HandData, K: np.ndarray):
+        best = None
+        for q0 in self.hypotheses(data):
+            r = self.lm.solve(data, q0, K, self.rng, scale=self.scale,
+                              iterations=self.cfg.init_iterations, rigid_first=3)
+            if best is None or r.residual_m < best.residual_m:
+                best = r
+        if self.cfg.solver == "pmf":
+            return self._fit(data, best.q, K, None)
+        r = self.lm.solve(data, best.q, K, self.rng, scale=self.scale, estimate_scale=True,
+                          iterations=self.cfg.init_refine_iterations)
+        self.scale = r.scale
+        self._residual = r.residual_m
+        return r.q, best.iterations * len(self.hypotheses(data)) + r.iterations
+
+
+class Tracker:
+    """Two hand slots (left, right) fed by the preprocessed observation of each frame.
+
+    models: {"left": HandModel, "right": HandModel} (default: the default hands).
+    """
+
+    def __init__(self, cfg: TrackerConfig | None = None, models: dict[str, HandModel] | None = None,
+                 lm_cfg: LMConfig | None = None, pmf_cfg: PMFConfig | None = None, seed: int = 0):
+        self.cfg = cfg or TrackerConfig()
+        if self.cfg.solver not in ("lm", "pmf"):
+            raise ValueError(f"solver must be 'lm' or 'pmf', got {self.cfg.solver!r}")
+        models = models or {h: HandModel.load(h) for h in HANDS}
+        rng = np.random.default_rng(seed)
+        self.tracks = {h: HandTrack(h, models[h], self.cfg, lm_cfg, pmf_cfg, rng) for h in HANDS}
+
+    def reset(self) -> None:
+        for t in self.tracks.values():
+            t.reset()
+
+    def update(self, observation, background: np.ndarray | None = None,
+               background_threshold_m: float = 0.012) -> list[HandState]:
+        """observation: handfit.preprocess.Observation; background: (H, W) float32 metres, the
+        static reference frame the observation was subtracted from (None: none);
+        background_threshold_m: preprocessing's difference threshold plus the noise margin.
+        Returns [left state, right state]."""
+        bg = Background(np.asarray(background, np.float32), background_threshold_m) if background is not None else None
+        per_label = {h: None for h in HANDS}
+        fg = observation.depth_filtered > 0
+        sil = Silhouette.from_mask(fg) if fg.any() else None
+        for hand in observation.hands:
+            if len(hand.points) < self.cfg.min_points or hand.label not in per_label:
+                continue
+            per_label[hand.label] = HandData.from_depth(hand.points, hand.pixels, observation.depth_filtered,
+                                                        observation.K, sil, bg)
+        return [self.tracks[h].update(per_label[h], observation.K) for h in HANDS]
