@@ -52,7 +52,11 @@ class PreprocessConfig:
     speckle_min_pixels: connected regions smaller than this are speckle and removed.
     flying_jump_m: a pixel whose depth differs from its 3x3 median by more than this is a flying
         (mixed) pixel and removed.
-    rim_erosion_px: the rim of the foreground eroded by this many pixels (0 = none).
+    rim_erosion_px: the rim of the foreground eroded by this many pixels (0 = none), in
+        nearest-blob mode (a real sensor's mixed pixels at a depth edge).
+    rim_erosion_with_background_px: the same with a reference frame. 0 by default: the flying-pixel
+        test already removes mixed pixels there, and every pixel of outline lost biases the fit
+        (the fitter's silhouette allows for the sensor's own edge losses, not for more).
     continuity_jump_m: 4-neighbours whose depths differ by more than this are not connected.
     nearest_percentile: without a reference frame, the nearest depth is this percentile of the
         valid depths (robust against a few stray pixels).
@@ -95,7 +99,8 @@ class PreprocessConfig:
     gaussian_sigma_px: float = 0.85
     speckle_min_pixels: int = 60
     flying_jump_m: float = 0.012
-    rim_erosion_px: int = 0
+    rim_erosion_px: int = 1
+    rim_erosion_with_background_px: int = 0
     continuity_jump_m: float = 0.02
     nearest_percentile: float = 0.5
     nearest_band_m: float = 0.14
@@ -143,7 +148,7 @@ class PreprocessConfig:
         if self.nearest_max_hands not in (1, 2):
             raise ValueError(
                 f"PreprocessConfig.nearest_max_hands must be 1 or 2, got {self.nearest_max_hands!r}")
-        for name in ("speckle_min_pixels", "min_hand_pixels", "rim_erosion_px", "stride",
+        for name in ("speckle_min_pixels", "min_hand_pixels", "rim_erosion_px", "rim_erosion_with_background_px", "stride",
                      "border_max_pixels"):
             value = getattr(self, name)
             lowest = 1 if name == "stride" else 0
@@ -356,8 +361,9 @@ class Preprocessor:
         z_fg = np.where(fg_box, depth_box, 0).astype(np.float32)
         median = cv2.medianBlur(z_fg, 3)
         fg_box = fg_box & (np.abs(z_fg - median) <= cfg.flying_jump_m)
-        if cfg.rim_erosion_px > 0:
-            size = 2 * cfg.rim_erosion_px + 1
+        erosion = cfg.rim_erosion_px if mode == "nearest" else cfg.rim_erosion_with_background_px
+        if erosion > 0:
+            size = 2 * erosion + 1
             fg_box = cv2.erode(fg_box.astype(np.uint8), np.ones((size, size), np.uint8),
                                borderType=cv2.BORDER_CONSTANT, borderValue=0).astype(bool)
 

@@ -124,7 +124,7 @@ def test_speckle_is_removed_but_small_regions_above_it_are_kept():
     depth, bg = scene([])
     depth[20:27, 20:27] = 0.5      # 49 px, 25 after the rim's erosion: speckle
     depth[100:112, 100:112] = 0.5  # 144 px, 100 after erosion: a (tiny) region, not speckle
-    cfg = PreprocessConfig(min_hand_pixels=20, speckle_min_pixels=60)
+    cfg = PreprocessConfig(min_hand_pixels=20, speckle_min_pixels=60, rim_erosion_with_background_px=1)
     obs = Preprocessor(cfg).process(depth, K, bg)
     assert len(obs.hands) == 1
     assert obs.hands[0].mask[100:112, 100:112].sum() > 80
@@ -143,7 +143,7 @@ def test_flying_pixels_at_the_rim_and_spikes_are_removed():
     spikes = [(118, 150), (100, 170), (140, 160), (125, 135)]
     for v, u in spikes:
         depth[v, u] += 0.015           # isolated outliers, within the continuity jump
-    obs = Preprocessor().process(depth, K, bg)
+    obs = Preprocessor(PreprocessConfig(rim_erosion_with_background_px=1)).process(depth, K, bg)
     assert len(obs.hands) == 1
     hand = obs.hands[0]
     assert not (hand.mask & (disc_rim | far_rim)).any()
@@ -153,7 +153,7 @@ def test_flying_pixels_at_the_rim_and_spikes_are_removed():
         assert not hand.mask[v, u]
     # The (eroded) rim: the outermost ring of the hand's own pixels goes too.
     depth, bg = scene([(160, 120, 40)], noise=0.0)
-    hand = Preprocessor().process(depth, K, bg).hands[0]
+    hand = Preprocessor(PreprocessConfig(rim_erosion_with_background_px=1)).process(depth, K, bg).hands[0]
     assert not (hand.mask & disc_rim).any()
     assert hand.mask[(r < 38)].all()
 
