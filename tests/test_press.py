@@ -1,0 +1,589 @@
+"""Press detection: golden event sequences for the per-finger state machine, and its edges.
+
+The golden files in tests/golden/press/ hold the input frames (t, heights in mm, the key under each
+fingertip, hand confidence) and the expected events. The expected events are written by hand in the
+scenarios below (what a typist meant), not recorded from the detector. The files are the reference:
+the tests compare the detector with them, and check that the scenarios still produce them.
+
+    python tests/test_press.py                 # report files that are missing or differ
+    python tests/test_press.py --write-missing # write absent files only
+    python tests/test_press.py --overwrite NAME [NAME ...]  # replace these files, on purpose
+
+Frames run at 30 fps (t = k / 30 s). Hands: 0 = left, 1 = right; fingers thumb..little.
+"""
+from __future__ import annotations
+
+import json
+import math
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from vkeyboard.events import KeyEvent
+from vkeyboard.press import Phase, PressConfig, PressDetector
+
+GOLDEN = Path(__file__).resolve().parent / "golden" / "press"
+FPS = 30.0
+HOVER_MM = 15.0
+# The goldens are written for hands hovering 10-20 mm, with thresholds to match; they carry this
+# configuration in their file so that tuning the defaults to the virtual typist leaves them be.
+WIDE = {"down_height_m": 0.004, "up_height_m": 0.008, "rest_near_height_m": 0.012}
+HOME_KEYS = [["KEY_SPACE", "KEY_F", "KEY_D", "KEY_S", "KEY_A"],
+             ["KEY_SPACE", "KEY_J", "KEY_K", "KEY_L", "KEY_SEMICOLON"]]
+LEFT, RIGHT = 0, 1
+THUMB, INDEX, MIDDLE, RING, LITTLE = range(5)
+
+
+@dataclass(frozen=True)
+class _Key:
+    code: str
+
+
+class KeysOnly:
+    """The part of a layout the detector reads: `keys`, each with an evdev `code`."""
+
+    CODES = ("KEY_A", "KEY_S", "KEY_D", "KEY_F", "KEY_J", "KEY_K", "KEY_L", "KEY_SEMICOLON",
+             "KEY_SPACE", "KEY_LEFTSHIFT", "KEY_RIGHTSHIFT", "KEY_X")
+
+    def __init__(self):
+        self.keys = tuple(_Key(c) for c in self.CODES)
+
+
+LAYOUT = KeysOnly()
+
+
+def frame_time(k: int) -> float:
+    return k / FPS
+
+
+# -- scenarios ------------------------------------------------------------------------------------
+
+class Scene:
+    """Frames of two hands hovering over the home row; scenarios then move single fingers."""
+
+    def __init__(self, n_frames: int, seed: int = 0):
+        self.n = n_frames
+        self.rng = np.random.default_rng(seed)
+        self.heights_mm = np.full((n_frames, 2, 5), HOVER_MM)
+        self.keys = np.array([HOME_KEYS] * n_frames, dtype=object)
+        self.confidence = np.ones((n_frames, 2))
+
+    def move(self, hand: int, finger: int, start: int, heights_mm) -> "Scene":
+        """Set the finger's heights from frame `start` on (a list; NaN = not tracked)."""
+        values = np.asarray(heights_mm, dtype=float)
+        self.heights_mm[start:start + len(values), hand, finger] = values
+        return self
+
+    def noisy(self, centre_mm: float, spread_mm: float, n: int) -> list[float]:
+        return list(centre_mm + self.rng.uniform(-spread_mm, spread_mm, n))
+
+    def document(self, name: str, description: str, expected, config=None) -> dict:
+        """expected: [(frame, code, "down" | "up"), ...]"""
+        frames = []
+        for k in range(self.n):
+            frames.append({
+                "t": frame_time(k),
+                "heights_mm": [[None if math.isnan(h) else round(float(h), 2) for h in hand]
+                               for hand in self.heights_mm[k]],
+                "keys": [list(hand) for hand in self.keys[k]],
+                "confidence": [float(c) for c in self.confidence[k]],
+            })
+        events = [{"frame": k, "t": frame_time(k), "code": code, "down": kind == "down"}
+                  for k, code, kind in expected]
+        return {"name": name, "description": description, "fps": FPS, "config": dict(WIDE if config is None else config),
+                "frames": frames, "expected": events}
+
+
+def single_touch():
+    s = Scene(12).move(RIGHT, INDEX, 4, [0.3, 0.2, 12.0])
+    return s.document("single_touch", "Right index strikes J; already on the desk in the first frame seen "
+                      "below the threshold (15 mm -> 0.3 mm in one frame), 2 frames of contact.",
+                      [(4, "KEY_J", "down"), (6, "KEY_J", "up")])
+
+
+def hold():
+    s = Scene(42, seed=1)
+    s.move(LEFT, INDEX, 3, [9.0, 1.0] + s.noisy(1.0, 0.4, 30) + [10.0])
+    return s.document("hold", "Left index holds F for about 1 s (auto-repeat is the system's job): "
+                      "one key-down, one key-up.", [(4, "KEY_F", "down"), (35, "KEY_F", "up")])
+
+
+def double_tap():
+    s = Scene(14).move(RIGHT, INDEX, 3, [6.0, 0.5, 0.4, 10.0, 0.6, 0.5, 0.7, 11.0])
+    return s.document("double_tap", "Fast double tap of J: 2 frames of contact, one frame lifted to 10 mm, "
+                      "3 frames of contact (100 ms between the presses).",
+                      [(4, "KEY_J", "down"), (6, "KEY_J", "up"), (7, "KEY_J", "down"), (10, "KEY_J", "up")])
+
+
+def bounce():
+    s = Scene(12).move(RIGHT, INDEX, 3, [8.0, 0.5, 9.0, 0.6, 12.0])
+    return s.document("bounce", "A strike that bounces: down, up to 9 mm, down again 67 ms after the press "
+                      "(less than debounce_s) -> one press.", [(4, "KEY_J", "down"), (5, "KEY_J", "up")])
+
+
+def resting_hand_together():
+    s = Scene(46, seed=2)
+    for hand in (LEFT, RIGHT):
+        for finger in range(5) if hand == LEFT else (INDEX, MIDDLE, RING, LITTLE):
+            s.move(hand, finger, 4, [8.0, 1.5] + s.noisy(1.0, 0.3, 25) + [6.0, 12.0])
+    s.move(LEFT, INDEX, 38, [0.5, 0.4, 12.0])
+    return s.document("resting_hand_together", "Both hands put down together, fast (the left hand's five "
+                      "and the right hand's four fingertips, its thumb hovering, reach the desk in the "
+                      "same frame), rest for 0.8 s, lift -> no presses; then a strike of F shows the "
+                      "fingers are armed again.",
+                      [(38, "KEY_F", "down"), (40, "KEY_F", "up")])
+
+
+def resting_hand_slow():
+    s = Scene(50, seed=3)
+    for hand in (LEFT, RIGHT):
+        for finger in range(5):
+            start = 2 + finger + 2 * hand
+            descent = list(np.arange(HOVER_MM, 1.0, -1.5))        # 45 mm/s, staggered landings
+            settle = s.noisy(1.0, 0.3, 40 - start - len(descent))
+            s.move(hand, finger, start, descent + settle + [9.0])
+    return s.document("resting_hand_slow", "Both hands settle slowly onto the desk, one finger after the "
+                      "other (the first to land is alone on the desk), rest, lift -> no presses.", [])
+
+
+def rest_after_press():
+    s = Scene(30).move(LEFT, INDEX, 4, [0.5] * 17 + [12.0])
+    for finger in (THUMB, MIDDLE, RING, LITTLE):
+        s.move(LEFT, finger, 5, [8.0] + [1.0] * 15 + [12.0])
+    return s.document("rest_after_press", "Left index strikes F, then the rest of the hand comes down "
+                      "onto the desk 67 ms later: F (not a modifier) is released when the hand comes to "
+                      "rest instead of auto-repeating under it; the resting fingers press nothing.",
+                      [(4, "KEY_F", "down"), (6, "KEY_F", "up")])
+
+
+def hand_down_staggered():
+    s = Scene(40, seed=8)
+    # The left hand is lowered at 0.15 m/s; its fingertips are 0-10 mm apart in height, so the
+    # index lands a frame before the others.
+    base = np.array([25.0, 20.0, 15.0, 10.0, 5.0, 0.0, -5.0, -10.0])
+    offsets = {INDEX: 0.0, MIDDLE: 4.5, RING: 6.0, LITTLE: 8.0, THUMB: 10.0}
+    for finger, offset in offsets.items():
+        landing = list(np.maximum(0.5, base + offset))
+        s.move(LEFT, finger, 2, landing + s.noisy(0.8, 0.3, 20) + [9.0])
+    return s.document("hand_down_staggered", "The left hand is lowered onto the desk at 0.15 m/s; the index "
+                      "reaches it one frame before the others (which are 4-10 mm above it then). The "
+                      "touch-down waits, the hand comes to rest, and nothing is pressed.", [])
+
+
+def typing_neighbours_near():
+    s = Scene(30)
+    # Strike 1: the other fingers dip to 10-11 mm with the strike, then go back up.
+    s.move(RIGHT, INDEX, 3, [8.0, 0.5, 0.4, 0.5, 12.0])
+    for finger in (THUMB, MIDDLE, RING, LITTLE):
+        s.move(RIGHT, finger, 3, [11.0, 10.0, 15.0])
+    # Strike 2: they stay near the desk (9-11 mm) throughout.
+    s.move(RIGHT, INDEX, 15, [8.0, 0.5, 0.4, 0.5, 0.5, 0.5, 12.0])
+    for finger in (THUMB, MIDDLE, RING, LITTLE):
+        s.move(RIGHT, finger, 14, [11.0, 10.0, 9.0, 9.0, 9.0, 9.0, 10.0, 11.0, 15.0])
+    return s.document("typing_neighbours_near", "J struck while the hand's other fingers hover within 12 mm "
+                      "of the desk: the key-down waits until they move away (one frame later), or "
+                      "rest_window_s (three frames) when they stay; the hand never rests, so J is pressed.",
+                      [(5, "KEY_J", "down"), (7, "KEY_J", "up"), (19, "KEY_J", "down"), (21, "KEY_J", "up")])
+
+
+def settle_vs_gentle_strike():
+    s = Scene(40)
+    # Right index settles onto the desk at 0.05 m/s (5 mm in the last 0.1 s before touch-down).
+    s.move(RIGHT, INDEX, 2, list(np.round(np.arange(15.0, 0.9, -5.0 / 3.0), 2)) + [1.0] * 8 + [12.0])
+    # Left index: a gentle strike, 3 mm per frame (0.09 m/s) from 12 mm.
+    s.move(LEFT, INDEX, 25, [12.0, 9.0, 6.0, 3.0, 1.0, 9.0])
+    return s.document("settle_vs_gentle_strike", "A fingertip settling onto the desk at 0.05 m/s presses "
+                      "nothing; a gentle strike at 0.09 m/s presses.",
+                      [(28, "KEY_F", "down"), (30, "KEY_F", "up")])
+
+
+def typist_like():
+    s = Scene(34, seed=9)
+    # Hands as the virtual typist holds them: pads hovering 3.5-7 mm above the keys.
+    s.heights_mm[:] = s.rng.uniform(3.5, 7.0, (2, 5))
+    # The right index: up to a 10 mm lift, strike, hold, a double letter's 3 mm lift, strike again,
+    # hold, lift to 8 mm and back to its 5 mm hover.
+    s.move(RIGHT, INDEX, 0, [5.0, 5.0, 7.5, 10.0, 6.0, 0.3, 0.2, 0.2, 1.2, 3.0, 2.9, 0.8, 0.2, 0.2, 0.3,
+                             4.0, 8.0, 6.5, 5.0])
+    return s.document("typist_like", "The default thresholds on hands hovering as low as the virtual "
+                      "typist's (3.5-7 mm): a strike, and a double letter whose lift between the presses "
+                      "is only 3 mm, give two presses; the hovering fingers give none.",
+                      [(5, "KEY_J", "down"), (9, "KEY_J", "up"), (11, "KEY_J", "down"), (15, "KEY_J", "up")],
+                      config={})
+
+
+def hover():
+    s = Scene(90, seed=4)
+    t = np.arange(90) / FPS
+    for hand in (LEFT, RIGHT):
+        for finger in range(5):
+            base = s.rng.uniform(12.0, 18.0) + 1.5 * np.sin(2 * math.pi * 0.7 * t + s.rng.uniform(0, 6.3))
+            s.move(hand, finger, 0, base + s.rng.uniform(-1.5, 1.5, 90))
+    return s.document("hover", "Ten fingers hovering 10-20 mm above the keys for 3 s with +-1.5 mm of "
+                      "noise -> nothing.", [])
+
+
+def shift_held():
+    s = Scene(20, seed=5)
+    s.keys[:, LEFT, LITTLE] = "KEY_LEFTSHIFT"
+    s.move(LEFT, LITTLE, 3, [7.0, 0.8] + s.noisy(0.8, 0.3, 10) + [10.0])
+    s.move(RIGHT, INDEX, 7, [9.0, 0.5, 0.6, 12.0])
+    s.keys[:, RIGHT, INDEX] = "KEY_X"        # a key of the right hand (KEY_X as in the issue)
+    return s.document("shift_held", "Left little finger holds shift while the right hand strikes a key: "
+                      "shift down, key down, key up, shift up.",
+                      [(4, "KEY_LEFTSHIFT", "down"), (8, "KEY_X", "down"), (10, "KEY_X", "up"),
+                       (15, "KEY_LEFTSHIFT", "up")])
+
+
+def shift_same_frame():
+    s = Scene(14)
+    s.keys[:, RIGHT, LITTLE] = "KEY_RIGHTSHIFT"
+    s.move(RIGHT, LITTLE, 3, [8.0, 0.5, 0.5, 12.0])
+    s.move(LEFT, INDEX, 3, [8.0, 0.5, 0.5, 12.0])
+    return s.document("shift_same_frame", "Right shift and left F go down in the same frame and up in the "
+                      "same frame: the modifier goes down first and comes up last.",
+                      [(4, "KEY_RIGHTSHIFT", "down"), (4, "KEY_F", "down"), (6, "KEY_F", "up"),
+                       (6, "KEY_RIGHTSHIFT", "up")])
+
+
+def low_confidence():
+    s = Scene(22)
+    s.confidence[:10, RIGHT] = 0.2
+    s.move(RIGHT, INDEX, 4, [0.4, 0.3, 12.0])
+    s.move(RIGHT, INDEX, 14, [0.5, 0.4, 12.0])
+    return s.document("low_confidence", "A strike while the right hand is tracked with confidence 0.2 -> "
+                      "nothing; the same strike once confidence is back -> a press.",
+                      [(14, "KEY_J", "down"), (16, "KEY_J", "up")])
+
+
+def confidence_drop():
+    s = Scene(22, seed=6)
+    s.confidence[8:10, RIGHT] = 0.1
+    s.move(RIGHT, INDEX, 3, [8.0, 0.5] + s.noisy(0.5, 0.2, 8) + [12.0])
+    s.move(RIGHT, INDEX, 16, [0.5, 0.4, 12.0])
+    return s.document("confidence_drop", "J held; the hand's confidence drops to 0.1 -> key-up at once; "
+                      "confidence comes back while the finger is still down -> no new press; it must "
+                      "lift first, then strikes again.",
+                      [(4, "KEY_J", "down"), (8, "KEY_J", "up"), (16, "KEY_J", "down"), (18, "KEY_J", "up")])
+
+
+def hysteresis():
+    s = Scene(75, seed=7)
+    around_down = list(s.rng.uniform(2.5, 6.5, 30))      # below up_height_m, across down_height_m
+    around_up = list(s.rng.uniform(6.5, 9.5, 19))        # across up_height_m
+    ramp = list(np.linspace(8.0, 4.5, 6))                # settling slowly towards the down threshold
+    hover_at_down = s.noisy(4.0, 1.0, 14)
+    s.move(RIGHT, INDEX, 3, [8.0, 0.5] + around_down + [15.0] + around_up + ramp + hover_at_down)
+    return s.document("hysteresis", "J struck, then the fingertip wanders 2.5-6.5 mm (around the down "
+                      "threshold) -> stays down; up at 15 mm; then 6.5-9.5 mm (around the up threshold) "
+                      "and a slow settle to 4 +- 1 mm -> no chatter, no further press.",
+                      [(4, "KEY_J", "down"), (35, "KEY_J", "up")])
+
+
+def glitch():
+    s = Scene(24)
+    s.move(RIGHT, INDEX, 0, [45.0] * 5 + [0.5] + [45.0] * 4 + [35.0, 25.0, 15.0])
+    s.move(RIGHT, INDEX, 15, [0.5, 0.5, 40.0, 0.5, 0.6, 12.0])
+    return s.document("glitch", "One-frame height jumps (a finger at 45 mm seen at the desk for a frame; a "
+                      "held finger seen at 40 mm for a frame) are tracking glitches: no press, no release.",
+                      [(15, "KEY_J", "down"), (20, "KEY_J", "up")])
+
+
+def tracking_lost():
+    nan = float("nan")
+    s = Scene(22)
+    s.move(RIGHT, INDEX, 4, [0.5] * 4 + [nan] + [0.5] * 3 + [nan, nan, 0.5, 12.0])
+    s.move(RIGHT, INDEX, 18, [0.5, 12.0])
+    return s.document("tracking_lost", "J held; one untracked frame is bridged; two untracked frames "
+                      "release J; the finger reappears on the desk -> no new press until it lifts.",
+                      [(4, "KEY_J", "down"), (13, "KEY_J", "up"), (18, "KEY_J", "down"), (19, "KEY_J", "up")])
+
+
+def no_key():
+    s = Scene(12)
+    s.keys[:, RIGHT, INDEX] = None
+    s.move(RIGHT, INDEX, 4, [0.4, 0.3, 12.0])
+    s.move(LEFT, INDEX, 4, [0.4, 0.3, 12.0])
+    return s.document("no_key", "The right index strikes beside the keys -> nothing; the left index "
+                      "strikes F in the same frames -> F.", [(4, "KEY_F", "down"), (6, "KEY_F", "up")])
+
+
+def two_thumbs_space():
+    s = Scene(14)
+    s.move(LEFT, THUMB, 3, [8.0, 0.5, 0.5, 0.5, 0.5, 12.0])
+    s.move(RIGHT, THUMB, 5, [8.0, 0.5, 0.5, 0.5, 0.5, 12.0])
+    return s.document("two_thumbs_space", "Both thumbs on the space bar, overlapping: one key-down when "
+                      "the first lands, one key-up when the last lifts.",
+                      [(4, "KEY_SPACE", "down"), (10, "KEY_SPACE", "up")])
+
+
+SCENARIOS = [single_touch, hold, double_tap, bounce, resting_hand_together, resting_hand_slow,
+             rest_after_press, hand_down_staggered, typing_neighbours_near, settle_vs_gentle_strike, typist_like,
+             hover, shift_held, shift_same_frame, low_confidence, confidence_drop,
+             hysteresis, glitch, tracking_lost, no_key, two_thumbs_space]
+
+
+# -- golden files ----------------------------------------------------------------------------------
+
+def golden_text(doc: dict) -> str:
+    """A golden document as JSON text with one frame or event per line."""
+    head = {k: v for k, v in doc.items() if k not in ("frames", "expected")}
+    lines = ["{"] + [f" {json.dumps(k)}: {json.dumps(v)}," for k, v in head.items()]
+    for key in ("frames", "expected"):
+        items = [f"  {json.dumps(item)}" for item in doc[key]]
+        lines.append(f' "{key}": [' + ("" if items else "]" + ("," if key == "frames" else "")))
+        if items:
+            lines.append(",\n".join(items))
+            lines.append(" ]" + ("," if key == "frames" else ""))
+    lines.append("}")
+    return "\n".join(lines) + "\n"
+
+
+def load_golden(name: str) -> dict:
+    path = GOLDEN / f"{name}.json"
+    if not path.exists():
+        pytest.fail(f"{path} is missing: run `python tests/test_press.py --write-missing`")
+    return json.loads(path.read_text())
+
+
+def run_golden(doc: dict, cfg: PressConfig | None = None) -> list[KeyEvent]:
+    """Feed a golden document's frames to a detector; returns all events."""
+    codes = {c: i for i, c in enumerate(LAYOUT.CODES)}
+    detector = PressDetector(LAYOUT, cfg or PressConfig(**doc["config"]))
+    events = []
+    for frame in doc["frames"]:
+        heights = np.array([[math.nan if h is None else h / 1000.0 for h in hand]
+                            for hand in frame["heights_mm"]])
+        keys = np.array([[-1 if c is None else codes[c] for c in hand] for hand in frame["keys"]])
+        events += detector.update(frame["t"], heights, keys, np.array(frame["confidence"]))
+    return events
+
+
+def _as_tuples(events):
+    return [(round(e.timestamp * FPS), e.code, e.down) for e in events]
+
+
+@pytest.mark.parametrize("scenario", SCENARIOS, ids=[s.__name__ for s in SCENARIOS])
+def test_golden_sequence(scenario):
+    doc = load_golden(scenario.__name__)
+    events = run_golden(doc)
+    expected = [(e["frame"], e["code"], e["down"]) for e in doc["expected"]]
+    assert _as_tuples(events) == expected, doc["description"]
+    for event, want in zip(events, doc["expected"]):
+        assert event.timestamp == pytest.approx(want["t"], abs=1e-9)
+
+
+@pytest.mark.parametrize("scenario", SCENARIOS, ids=[s.__name__ for s in SCENARIOS])
+def test_golden_file_matches_its_scenario(scenario):
+    """The files are not edited by hand nor left behind when a scenario changes."""
+    path = GOLDEN / f"{scenario.__name__}.json"
+    assert path.exists(), f"{path} is missing: run `python tests/test_press.py --write-missing`"
+    assert path.read_text() == golden_text(scenario()), (
+        f"{path} differs from its scenario: check the change, then "
+        f"`python tests/test_press.py --overwrite {scenario.__name__}`")
+
+
+def test_hold_timing_figures_are_covered():
+    """The goldens include the short contacts of real typing at 30 fps (holds of 65-100 ms)."""
+    doc = load_golden("double_tap")
+    downs = [e["t"] for e in doc["expected"] if e["down"]]
+    ups = [e["t"] for e in doc["expected"] if not e["down"]]
+    holds_ms = [1000 * (u - d) for d, u in zip(downs, ups)]
+    assert holds_ms == pytest.approx([66.7, 100.0], abs=0.1)
+
+
+# -- behaviour beyond the goldens ----------------------------------------------------------------
+
+def _frame(heights_mm=None, keys=None):
+    heights = np.full((2, 5), HOVER_MM / 1000.0) if heights_mm is None else np.asarray(heights_mm) / 1000.0
+    codes = {c: i for i, c in enumerate(LAYOUT.CODES)}
+    key_index = np.array([[codes[c] for c in hand] for hand in HOME_KEYS]) if keys is None else keys
+    return heights, key_index
+
+
+def _with(finger_mm: float, hand=RIGHT, finger=INDEX):
+    heights, keys = _frame()
+    heights[hand, finger] = finger_mm / 1000.0
+    return heights, keys
+
+
+def test_release_all_lets_go_and_a_finger_still_down_does_not_press_again():
+    detector = PressDetector(LAYOUT)
+    ones = np.ones(2)
+    assert detector.update(frame_time(0), *_with(15.0), ones) == []
+    assert detector.update(frame_time(1), *_with(0.5), ones) == [KeyEvent("KEY_J", True, frame_time(1))]
+    assert detector.held_codes == ("KEY_J",)
+    assert detector.release_all(frame_time(2)) == [KeyEvent("KEY_J", False, frame_time(2))]
+    assert detector.release_all(frame_time(2)) == []                      # twice is harmless
+    assert detector.update(frame_time(3), *_with(0.4), ones) == []        # still on the desk
+    assert detector.update(frame_time(4), *_with(12.0), ones) == []
+    assert detector.update(frame_time(5), *_with(0.4), ones) == [KeyEvent("KEY_J", True, frame_time(5))]
+
+
+def test_reset_forgets_held_keys_without_events():
+    detector = PressDetector(LAYOUT)
+    detector.update(0.0, *_with(15.0), np.ones(2))
+    detector.update(0.04, *_with(0.5), np.ones(2))
+    detector.reset()
+    assert detector.held_codes == () and detector.phase(RIGHT, INDEX) is Phase.IDLE
+    assert detector.update(0.01, *_with(15.0), np.ones(2)) == []          # the clock may restart
+
+
+def test_given_velocities_decide_the_strike_speed():
+    ones = np.ones(2)
+    slow = np.zeros((2, 5))
+    slow[RIGHT, INDEX] = -0.02                                            # settling, 2 cm/s
+    detector = PressDetector(LAYOUT)
+    detector.update(0.0, *_with(15.0), ones, slow)
+    assert detector.update(1 / 30, *_with(0.5), ones, slow) == []        # the heights alone look fast
+    # 8.5 mm -> 3.5 mm in 0.1 s is 0.05 m/s by the heights: no press from them alone ...
+    descent = [8.5, 7.0, 5.0, 3.5]
+    fast = np.full((2, 5), np.nan)
+    fast[RIGHT, INDEX] = -0.3
+    by_heights, by_velocity = PressDetector(LAYOUT, PressConfig(**WIDE)), PressDetector(LAYOUT, PressConfig(**WIDE))
+    for k, h in enumerate(descent):
+        from_heights = by_heights.update(k / 30, *_with(h), ones)
+        from_velocity = by_velocity.update(k / 30, *_with(h), ones, fast)
+    assert from_heights == []
+    # ... but the tracker says it moved at 0.3 m/s.
+    assert from_velocity == [KeyEvent("KEY_J", True, 3 / 30)]
+
+
+def test_a_finger_first_seen_on_the_desk_does_not_press():
+    detector = PressDetector(LAYOUT)
+    assert detector.update(0.0, *_with(0.5), np.ones(2)) == []
+    assert detector.phase(RIGHT, INDEX) is Phase.BLOCKED
+
+
+def test_a_short_contact_is_held_for_the_minimum_dwell():
+    cfg = PressConfig(min_dwell_s=0.05, debounce_s=0.08)
+    detector = PressDetector(LAYOUT, cfg)
+    ones = np.ones(2)
+    detector.update(0.00, *_with(15.0), ones)
+    assert detector.update(0.02, *_with(0.5), ones) == [KeyEvent("KEY_J", True, 0.02)]
+    assert detector.update(0.04, *_with(12.0), ones) == []                # lifted after 20 ms
+    assert detector.update(0.06, *_with(15.0), ones) == []
+    assert detector.update(0.08, *_with(15.0), ones) == [KeyEvent("KEY_J", False, 0.08)]
+
+
+def test_a_quick_tap_while_the_hand_hovers_low_is_typed():
+    """A touch-down that waits (the other fingers hover at 10 mm) and lifts before the wait is
+    over is still a press: down when it lifts, up once the minimum dwell has passed."""
+    detector = PressDetector(LAYOUT, PressConfig(**WIDE))
+    ones = np.ones(2)
+    low = np.full((2, 5), HOVER_MM)
+    low[RIGHT] = 10.0
+    events = []
+    for k, index_mm in enumerate([15.0, 0.5, 12.0, 15.0]):
+        heights = low.copy()
+        heights[RIGHT, INDEX] = index_mm
+        events += detector.update(frame_time(k), *_frame(heights), ones)
+        if k == 1:
+            assert detector.phase(RIGHT, INDEX) is Phase.PENDING
+    assert _as_tuples(events) == [(2, "KEY_J", True), (3, "KEY_J", False)]
+
+
+def test_works_with_a_key_plane_like_object():
+    class KeyPlaneLike:
+        layout = LAYOUT
+    assert PressDetector(KeyPlaneLike()).codes == LAYOUT.CODES
+
+
+@pytest.mark.parametrize("call, message", [
+    (lambda d: d.update(0.0, np.zeros((2, 4)), np.zeros((2, 5), int), np.ones(2)), "heights must have shape"),
+    (lambda d: d.update(0.0, np.zeros((2, 5)), np.zeros((2, 5)), np.ones(2)), "key_index must be integers"),
+    (lambda d: d.update(0.0, np.zeros((2, 5)), np.full((2, 5), 99), np.ones(2)), "key_index must be -1 or an index"),
+    (lambda d: d.update(0.0, np.zeros((2, 5)), np.zeros((2, 5), int), np.ones(3)), "confidence must have shape"),
+    (lambda d: d.update(0.0, np.zeros((2, 5)), np.zeros((2, 5), int), np.ones(2), np.ones(5)),
+     "velocities must have shape"),
+    (lambda d: d.update(float("nan"), np.zeros((2, 5)), np.zeros((2, 5), int), np.ones(2)), "t must be a finite"),
+])
+def test_update_checks_its_inputs(call, message):
+    with pytest.raises(ValueError, match=message):
+        call(PressDetector(LAYOUT))
+
+
+def test_time_must_increase():
+    detector = PressDetector(LAYOUT)
+    detector.update(1.0, *_frame(), np.ones(2))
+    with pytest.raises(ValueError, match="t must increase from one update to the next: got 1.0 after 1.0"):
+        detector.update(1.0, *_frame(), np.ones(2))
+
+
+def test_detector_needs_a_layout():
+    with pytest.raises(ValueError, match="layout_or_keyplane must be a layout"):
+        PressDetector(object())
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    ({"up_height_m": 0.001}, r"up_height_m \(0.001\) must exceed down_height_m"),
+    ({"rest_fingers": 6}, "rest_fingers must be an integer from 2 to 5"),
+    ({"min_dwell_s": 0.1}, r"min_dwell_s \(0.1\) must not exceed debounce_s"),
+    ({"down_height_m": -0.001}, "down_height_m must be > 0"),
+    ({"min_confidence": 1.5}, "min_confidence must be between 0 and 1"),
+    ({"debounce_s": math.inf}, "debounce_s must be a finite number"),
+    ({"max_height_jump_m": 0.002}, r"max_height_jump_m \(0.002\) must exceed up_height_m"),
+])
+def test_press_config_errors_name_the_field(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        PressConfig(**kwargs)
+
+
+def test_press_config_loads_through_the_config_file_machinery():
+    config = pytest.importorskip("vkeyboard.config")
+    cfg = config.dataclass_from_mapping(PressConfig, {"down_height_m": 0.001, "rest_fingers": 5}, "f.yaml: press")
+    assert cfg == PressConfig(down_height_m=0.001, rest_fingers=5)
+    with pytest.raises(config.ConfigError, match="f.yaml: press: up_height_m"):
+        config.dataclass_from_mapping(PressConfig, {"up_height_m": 0.001}, "f.yaml: press")
+
+
+def test_from_fingertips_through_the_key_plane():
+    """Fingertips in the camera frame -> KeyPlane -> PressDetector: J typed once."""
+    from test_plane import DESK, LAYOUT as KEY_LAYOUT, _layout_points_to_cam, _true_placement
+    from vkeyboard.plane import KeyPlane, make_cam2plane
+
+    cam2plane, plane2layout = make_cam2plane(DESK), _true_placement()
+    key_plane = KeyPlane(cam2plane, plane2layout, KEY_LAYOUT)
+    detector = PressDetector(key_plane)
+    j = KEY_LAYOUT.centre("KEY_J") + [0.004, -0.003]
+    events = []
+    for k, height_mm in enumerate([15.0, 15.0, 9.0, 1.0, 0.5, 9.0, 15.0]):
+        tips = np.full((2, 5, 3), np.nan)
+        tips[1, 1] = _layout_points_to_cam(cam2plane, plane2layout, j, height_mm / 1000.0)[0]
+        touch = key_plane.touches(tips)
+        events += detector.update(frame_time(k), touch.height, touch.key_index, np.ones(2))
+    assert _as_tuples(events) == [(3, "KEY_J", True), (5, "KEY_J", False)]
+
+
+# -- the regeneration helper (never overwrites silently) ------------------------------------------
+
+def _main(argv: list[str]) -> int:
+    write_missing = "--write-missing" in argv
+    overwrite = set(argv[argv.index("--overwrite") + 1:]) if "--overwrite" in argv else set()
+    GOLDEN.mkdir(parents=True, exist_ok=True)
+    status = 0
+    for scenario in SCENARIOS:
+        name, path = scenario.__name__, GOLDEN / f"{scenario.__name__}.json"
+        text = golden_text(scenario())
+        if not path.exists():
+            if write_missing or name in overwrite:
+                path.write_text(text)
+                print(f"wrote {path}")
+            else:
+                print(f"missing {path} (--write-missing writes it)")
+                status = 1
+        elif path.read_text() != text:
+            if name in overwrite:
+                path.write_text(text)
+                print(f"REPLACED {path}")
+            else:
+                print(f"differs {path} (left as it is; --overwrite {name} replaces it)")
+                status = 1
+    return status
+
+
+if __name__ == "__main__":
+    sys.exit(_main(sys.argv[1:]))

@@ -1,0 +1,441 @@
+"""Press detection: each fingertip's height above the desk -> key-down and key-up events.
+
+One small state machine per finger (hand 0 = left, 1 = right; fingers 0..4 = thumb..little):
+
+    IDLE ──(below down_height_m, a strike, hand confident, hand not resting, not within
+            debounce_s of this finger's last press, over a key)──▶ DOWN                [key-down]
+         └─(the same, while rest_fingers fingers of the hand are near the desk)──▶ PENDING
+    PENDING ──(the others leave | rest_window_s passes | it lifts)──▶ DOWN           [key-down]
+            └─(the hand comes to rest | tracking lost | confidence low)──▶ BLOCKED    [nothing]
+    IDLE ──(below down_height_m, but not a press)──▶ BLOCKED                           [nothing]
+    DOWN ──(above up_height_m | untracked > lost_grace_s | confidence low |
+            the whole hand comes to rest, for a key that is not a modifier)──▶ IDLE/BLOCKED [key-up]
+    BLOCKED ──(seen above up_height_m)──▶ IDLE
+
+- Hysteresis: a finger goes down below `down_height_m` and comes up only above `up_height_m`, so
+  noise around either threshold cannot chatter. A BLOCKED finger (one that arrived slowly, rested,
+  or was down while tracking was doubtful) must be seen lifted above `up_height_m` before it can
+  press: a finger resting on the desk never presses, however its height jitters.
+- A strike comes from a lift: within `velocity_window_s` before touch-down the fingertip was above
+  `up_height_m`, and it came down from there at `min_down_velocity_mps` or faster (the given
+  velocities, when the tracker supplies them, replace the speed from heights). A finger creeping
+  down, or hovering in the hysteresis band with noise, fails one of the two.
+- The key-down goes out in the first frame the fingertip is seen below `down_height_m`, even if it
+  is already at the desk then (at 30 fps a strike is often above the threshold in one frame and on
+  the desk in the next); the key is the one under the fingertip in that frame. With real typists'
+  holds of 65-100 ms there are only 2-3 frames of contact, so a press normally waits for nothing.
+- Whole-hand rest: when `rest_fingers` or more fingers of one hand are on the desk at once, the
+  hand is resting (the home position). Its fingers press nothing, fingers already on the desk are
+  BLOCKED, and keys it holds are released at that moment, except modifiers (a shift held while
+  the other fingers settle is deliberate; a letter held under a resting hand would only
+  auto-repeat). A hand lowered onto the desk lands one fingertip a frame or two before the others:
+  so a touch-down made while `rest_fingers` fingers of the hand (itself included) are below
+  `rest_near_height_m` is PENDING. It becomes a press as soon as the others are no longer near,
+  or after `rest_window_s`, and nothing if the hand comes to rest first: a finger that was
+  already down when the hand came to rest produces nothing. Only such touch-downs wait.
+- A key stays down while its finger stays down, so modifiers can be held and the system's
+  auto-repeat works. `min_dwell_s` is the least time a key stays down: a lift sooner holds the
+  key-up back to the first frame after it.
+- Confidence: no presses from a hand whose tracking confidence is below `min_confidence`, and
+  its held keys are released when it drops there.
+- Tracking glitches: a height that jumps by more than `max_height_jump_m` between two frames is
+  ignored for that frame (the fitter snapping to a wrong finger for a frame is not a press).
+- Key codes are counted per key: two fingers on one key (both thumbs on the space bar) give one
+  key-down and one key-up.
+- Within one frame, releases come before presses (a key released and struck again in the same
+  frame is typed twice); modifiers go down before other keys and come up after them. Every event
+  carries the time of the frame that emits it.
+
+Privacy: this module does not log key identities.
+"""
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, fields
+from enum import Enum
+
+import numpy as np
+
+from .events import KeyEvent
+
+N_HANDS, N_FINGERS = 2, 5
+HAND_NAMES = ("left", "right")
+FINGER_NAMES = ("thumb", "index", "middle", "ring", "little")
+
+# Keys that are held while other keys are struck; they go down first and up last in a frame,
+# and a resting hand keeps holding them.
+MODIFIER_CODES = frozenset({
+    "KEY_LEFTSHIFT", "KEY_RIGHTSHIFT", "KEY_LEFTCTRL", "KEY_RIGHTCTRL",
+    "KEY_LEFTALT", "KEY_RIGHTALT", "KEY_LEFTMETA", "KEY_RIGHTMETA",
+})
+
+# Frame clocks are k / fps in floating point; times closer than this are the same instant.
+_TIME_EPS_S = 1e-6
+
+
+@dataclass(frozen=True)
+class PressConfig:
+    """Every threshold of press detection (the config file's `press:` section).
+
+    down_height_m: touch-down when the fingertip is below this height above the desk.
+    up_height_m: lift-off above this height (the gap to down_height_m is the hysteresis).
+        Both are set by how low fingers hover: the virtual typist (vkeyboard.simulate) hovers its
+        pads 4-7 mm above the keys, never below 3.5 mm, lifts 8-13 mm to strike, and lifts only
+        about 3-4.5 mm between two presses of one finger (double letters). So 1.5 mm / 2.5 mm: a
+        pad on the desk (within 1 mm) is down, a hovering one is up, and a double letter's lift
+        releases the key. This leaves little room for tracking noise (below about 0.5 mm); for
+        hands that hover 10-20 mm, 4 mm / 8 mm are the robust choice.
+    min_down_velocity_mps: a strike comes down from above up_height_m at least this fast on
+        average (m/s, from a frame within velocity_window_s before touch-down to the touch-down
+        frame). Strikes arrive at 0.2-0.5 m/s and cross the hysteresis band within a frame or two;
+        0.06 m/s still accepts a gentle strike (10-15 mm in 80-120 ms) and the typist's double
+        letters (down from a 3-4.5 mm lift in one or two frames, 0.06-0.1 m/s). With 1 mm of height noise
+        a finger creeping down at 2 cm/s still presses in about 4 % of such settles (0.08 m/s:
+        about 1 %, but then about 1 % of gentle strikes are missed; figures from a simple strike
+        model, not from people).
+    velocity_window_s: how far back the lift is looked for (0.1 s = 3 frames at 30 fps).
+    min_dwell_s: least time a key stays down (0.03 s: a one-frame contact at 30 fps is kept).
+    debounce_s: least time between two presses of the same finger. 0.08 s lies between a bounce
+        (down, up, down in 2 frames = 67 ms) and the fastest double letters (about 100 ms and up).
+    min_confidence: no presses from a hand tracked with lower confidence (0..1), and keys held by
+        it are released.
+    rest_fingers: this many fingers of one hand on the desk at once are the hand resting (4: typing
+        puts at most a striking finger, a held shift and a rollover neighbour down at once).
+    rest_near_height_m: a touch-down while at least rest_fingers fingers of the hand (itself
+        included) are below this height may be the hand coming down to rest: it waits. It must
+        stay below the hover height of typing fingers, or every press waits (3 mm, under the
+        typist's 3.5 mm floor; 12 mm for hands hovering 15 mm or higher, which then also covers
+        fingertips landing 6 mm apart in height).
+    rest_window_s: the longest such a touch-down waits: it becomes a press as soon as the other
+        fingers are no longer near, or after this time, and nothing if the hand comes to rest
+        first (0.1 s: three frames at 30 fps, time for a hand lowered at 5 cm/s to land
+        fingertips 5 mm apart in height; 0 turns the wait off).
+    max_height_jump_m: a height change larger than this between two consecutive tracked frames is
+        a tracking glitch, ignored (30 mm in one frame is 0.9 m/s, faster than fingers move
+        vertically while typing).
+    lost_grace_s: a held key survives its fingertip being untracked this long (0.05 s: one missed
+        frame at 30 fps); it is released at the first frame after.
+    """
+
+    down_height_m: float = 0.0015
+    up_height_m: float = 0.0025
+    min_down_velocity_mps: float = 0.06
+    velocity_window_s: float = 0.10
+    min_dwell_s: float = 0.03
+    debounce_s: float = 0.08
+    min_confidence: float = 0.5
+    rest_fingers: int = 4
+    rest_near_height_m: float = 0.003
+    rest_window_s: float = 0.1
+    max_height_jump_m: float = 0.03
+    lost_grace_s: float = 0.05
+
+    def __post_init__(self):
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if f.name == "rest_fingers":
+                if isinstance(value, bool) or not isinstance(value, int) or not 2 <= value <= N_FINGERS:
+                    raise ValueError(f"rest_fingers must be an integer from 2 to {N_FINGERS}, got {value!r}")
+                continue
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+                raise ValueError(f"{f.name} must be a finite number, got {value!r}")
+            if value < 0 or (value == 0 and f.name not in ("min_dwell_s", "debounce_s", "min_confidence",
+                                                            "min_down_velocity_mps", "lost_grace_s",
+                                                            "rest_window_s")):
+                raise ValueError(f"{f.name} must be > 0, got {value!r}")
+        if self.up_height_m <= self.down_height_m:
+            raise ValueError(f"up_height_m ({self.up_height_m}) must exceed down_height_m ({self.down_height_m}): "
+                             "the gap between them is the hysteresis")
+        if self.rest_near_height_m < self.down_height_m:
+            raise ValueError(f"rest_near_height_m ({self.rest_near_height_m}) must not be below "
+                             f"down_height_m ({self.down_height_m})")
+        if self.min_confidence > 1:
+            raise ValueError(f"min_confidence must be between 0 and 1, got {self.min_confidence!r}")
+        if self.min_dwell_s > self.debounce_s:
+            raise ValueError(f"min_dwell_s ({self.min_dwell_s}) must not exceed debounce_s ({self.debounce_s})")
+        if self.max_height_jump_m <= self.up_height_m:
+            raise ValueError(f"max_height_jump_m ({self.max_height_jump_m}) must exceed up_height_m "
+                             f"({self.up_height_m}), or every lift-off would look like a glitch")
+
+
+class Phase(Enum):
+    IDLE = "idle"          # armed: the next touch-down may press
+    PENDING = "pending"    # touched down while the whole hand was near the desk: press or rest?
+    DOWN = "down"          # pressing (holding a key)
+    BLOCKED = "blocked"    # on or near the desk without pressing; re-armed once seen above up_height_m
+
+
+class _Finger:
+    """One finger's state; times in seconds, heights in metres."""
+
+    def __init__(self):
+        self.phase = Phase.IDLE
+        self.code: str | None = None          # the key this finger holds (until its key-up is out)
+        self.down_t = -math.inf               # when it went down
+        self.release_due: float | None = None  # a lift before min_dwell_s: key-up due at this time
+        self.pending_code: str | None = None   # the key under a touch-down not yet decided (PENDING)
+        self.last_press_t = -math.inf
+        self.last_h = math.nan                # last tracked height and its time
+        self.last_t = -math.inf
+        # Tracked samples (t, height, given velocity or NaN) of the last velocity_window_s.
+        self.history: deque[tuple[float, float, float]] = deque()
+
+
+# How one frame's sample of a finger is read.
+_LOST, _GLITCH, _TRACKED = "lost", "glitch", "tracked"
+
+
+class PressDetector:
+    """Per-finger press detection for two hands.
+
+    layout_or_keyplane: a layout (with `keys`, each with an evdev `code`) or a KeyPlane (its
+        `layout` is used); key indices given to `update` index `layout.keys`.
+    cfg: PressConfig (its defaults when None).
+    """
+
+    def __init__(self, layout_or_keyplane, cfg: PressConfig | None = None):
+        layout = getattr(layout_or_keyplane, "layout", layout_or_keyplane)
+        keys = getattr(layout, "keys", None)
+        if keys is None:
+            raise ValueError("layout_or_keyplane must be a layout with `keys` or a KeyPlane")
+        self.codes: tuple[str, ...] = tuple(str(k.code) for k in keys)
+        self.cfg = cfg if cfg is not None else PressConfig()
+        if not isinstance(self.cfg, PressConfig):
+            raise ValueError(f"cfg must be a PressConfig, got {type(self.cfg).__name__}")
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget everything, without events (call release_all first if keys may be down)."""
+        self._fingers = [[_Finger() for _ in range(N_FINGERS)] for _ in range(N_HANDS)]
+        self._resting = [False] * N_HANDS
+        self._held: dict[str, int] = {}   # code -> number of fingers holding it
+        self._last_t = -math.inf
+
+    @property
+    def held_codes(self) -> tuple[str, ...]:
+        """Key codes currently down, in the order they went down."""
+        return tuple(self._held)
+
+    def phase(self, hand: int, finger: int) -> Phase:
+        return self._fingers[hand][finger].phase
+
+    # -- the frame update ----------------------------------------------------------------------
+
+    def update(self, t: float, heights, key_index, confidence, velocities=None) -> list[KeyEvent]:
+        """Advance by one frame; returns the key events it causes (in emission order).
+
+        t: seconds, the frame clock; must increase from call to call.
+        heights: (2, 5) float metres above the desk per fingertip, NaN = not tracked.
+        key_index: (2, 5) int index into layout.keys of the key under each fingertip, -1 = none.
+        confidence: (2,) float 0..1 tracking confidence per hand (NaN counts as 0).
+        velocities: optional (2, 5) float m/s, rate of change of height (negative = downwards);
+            NaN entries (or None): the speed comes from the heights themselves.
+        """
+        heights, key_index, confidence, velocities = self._check_inputs(t, heights, key_index,
+                                                                        confidence, velocities)
+        t = float(t)
+        self._last_t = t
+        cfg = self.cfg
+        ups: list[tuple[str, int, int]] = []
+        downs: list[tuple[str, int, int]] = []
+
+        # 1. Key-ups held back by the minimum dwell that are now due.
+        for hand in range(N_HANDS):
+            for f_idx, finger in enumerate(self._fingers[hand]):
+                if finger.release_due is not None and t >= finger.release_due - _TIME_EPS_S:
+                    ups.append((finger.code, hand, f_idx))
+                    finger.code, finger.release_due = None, None
+
+        for hand in range(N_HANDS):
+            fingers = self._fingers[hand]
+            # 2. Read each finger's sample: lost, glitch or tracked (updating its history).
+            kinds = [self._observe(fingers[f], t, heights[hand, f], velocities[hand, f])
+                     for f in range(N_FINGERS)]
+            contact = [kinds[f] == _TRACKED and heights[hand, f] < cfg.down_height_m for f in range(N_FINGERS)]
+            lifted = [kinds[f] == _TRACKED and heights[hand, f] > cfg.up_height_m for f in range(N_FINGERS)]
+
+            # 3. A doubtful hand presses nothing and lets go of what it holds; every finger not
+            #    seen lifted must be seen lifted before it presses again.
+            if not confidence[hand] >= cfg.min_confidence:
+                for f, finger in enumerate(fingers):
+                    if finger.phase is Phase.DOWN:
+                        self._release(finger, hand, f, t, ups)
+                    finger.phase = Phase.IDLE if lifted[f] else Phase.BLOCKED
+                    finger.pending_code = None
+                self._resting[hand] = False
+                continue
+
+            # 4. Whole-hand rest: pending touch-downs were the hand coming down, not presses; at
+            #    the onset let go of held keys other than modifiers.
+            resting = sum(contact) >= cfg.rest_fingers
+            near = sum(kinds[f] == _TRACKED and heights[hand, f] < cfg.rest_near_height_m for f in range(N_FINGERS))
+            if resting:
+                for f, finger in enumerate(fingers):
+                    if finger.phase is Phase.PENDING:
+                        finger.phase, finger.pending_code = Phase.BLOCKED, None
+                    elif (not self._resting[hand] and finger.phase is Phase.DOWN
+                          and finger.code not in MODIFIER_CODES):
+                        self._release(finger, hand, f, t, ups)
+                        finger.phase = Phase.BLOCKED
+            self._resting[hand] = resting
+
+            # 5. Each finger's transition.
+            for f, finger in enumerate(fingers):
+                kind = kinds[f]
+                if kind == _GLITCH:
+                    continue
+                if finger.phase is Phase.DOWN:
+                    if kind == _LOST:
+                        if t - finger.last_t > cfg.lost_grace_s + _TIME_EPS_S:
+                            self._release(finger, hand, f, t, ups)
+                            finger.phase = Phase.BLOCKED
+                    elif lifted[f]:
+                        self._release(finger, hand, f, t, ups)
+                        finger.phase = Phase.IDLE
+                elif finger.phase is Phase.PENDING:
+                    # Decide a touch-down made while the rest of the hand was near the desk.
+                    if kind == _LOST:
+                        finger.phase, finger.pending_code = Phase.BLOCKED, None
+                    elif lifted[f]:                     # a quick tap: down now, up when dwelt
+                        self._press(finger, hand, f, t, downs)
+                        self._release(finger, hand, f, t, ups)
+                        finger.phase = Phase.IDLE
+                    elif near < cfg.rest_fingers or t - finger.last_press_t >= cfg.rest_window_s - _TIME_EPS_S:
+                        self._press(finger, hand, f, t, downs)
+                elif finger.phase is Phase.IDLE:
+                    if contact[f]:
+                        if self._strikes(finger, t, resting, int(key_index[hand, f])):
+                            finger.pending_code = self.codes[int(key_index[hand, f])]
+                            finger.last_press_t = t
+                            if near >= cfg.rest_fingers and cfg.rest_window_s > 0:
+                                # The hand may be coming down to rest: wait (at most
+                                # rest_window_s) for the other fingers to land or to leave.
+                                finger.phase = Phase.PENDING
+                            else:
+                                self._press(finger, hand, f, t, downs)
+                        else:
+                            finger.phase = Phase.BLOCKED
+                elif lifted[f]:                         # BLOCKED, now seen above the up threshold
+                    finger.phase = Phase.IDLE
+
+        return self._emit(t, ups, downs)
+
+    def release_all(self, t: float) -> list[KeyEvent]:
+        """Key-ups for every key held, now (at time t, seconds); fingers must lift to press again."""
+        if not math.isfinite(float(t)):
+            raise ValueError(f"t must be a finite number of seconds, got {t!r}")
+        ups = []
+        for hand in range(N_HANDS):
+            for f, finger in enumerate(self._fingers[hand]):
+                if finger.code is not None:
+                    ups.append((finger.code, hand, f))
+                finger.code, finger.release_due, finger.pending_code = None, None, None
+                finger.phase = Phase.BLOCKED
+        self._last_t = max(self._last_t, float(t))
+        return self._emit(float(t), ups, [])
+
+    # -- the pieces ----------------------------------------------------------------------------
+
+    def _check_inputs(self, t, heights, key_index, confidence, velocities):
+        if isinstance(t, bool) or not isinstance(t, (int, float, np.floating, np.integer)) or not math.isfinite(t):
+            raise ValueError(f"t must be a finite number of seconds, got {t!r}")
+        if t <= self._last_t:
+            raise ValueError(f"t must increase from one update to the next: got {t} after {self._last_t}")
+        heights = np.asarray(heights, dtype=np.float64)
+        if heights.shape != (N_HANDS, N_FINGERS):
+            raise ValueError(f"heights must have shape (2, 5) (hand, thumb..little), got {heights.shape}")
+        key_index = np.asarray(key_index)
+        if key_index.shape != (N_HANDS, N_FINGERS) or not np.issubdtype(key_index.dtype, np.integer):
+            raise ValueError(f"key_index must be integers of shape (2, 5), got {key_index.dtype} {key_index.shape}")
+        if np.any(key_index < -1) or np.any(key_index >= len(self.codes)):
+            raise ValueError(f"key_index must be -1 or an index into the layout's {len(self.codes)} keys, "
+                             f"got {key_index.tolist()}")
+        confidence = np.asarray(confidence, dtype=np.float64)
+        if confidence.shape != (N_HANDS,):
+            raise ValueError(f"confidence must have shape (2,), got {confidence.shape}")
+        confidence = np.nan_to_num(confidence, nan=0.0)
+        if velocities is None:
+            velocities = np.full((N_HANDS, N_FINGERS), np.nan)
+        else:
+            velocities = np.asarray(velocities, dtype=np.float64)
+            if velocities.shape != (N_HANDS, N_FINGERS):
+                raise ValueError(f"velocities must have shape (2, 5) or be None, got {velocities.shape}")
+        return heights, key_index, confidence, velocities
+
+    def _observe(self, finger: _Finger, t: float, h: float, v: float) -> str:
+        """Classify one sample (lost, glitch, tracked) and keep the finger's recent heights."""
+        cfg = self.cfg
+        if not math.isfinite(h):
+            return _LOST
+        recent = math.isfinite(finger.last_h) and t - finger.last_t <= cfg.velocity_window_s + _TIME_EPS_S
+        if recent and abs(h - finger.last_h) > cfg.max_height_jump_m:
+            # A glitch: no state change, and no strike from a descent that did not happen. The
+            # sample becomes the reference, so a real jump (tracking recovered) is accepted a
+            # frame later.
+            finger.history.clear()
+            finger.last_h, finger.last_t = h, t
+            return _GLITCH
+        finger.history.append((t, h, v))
+        while finger.history and t - finger.history[0][0] > cfg.velocity_window_s + _TIME_EPS_S:
+            finger.history.popleft()
+        finger.last_h, finger.last_t = h, t
+        return _TRACKED
+
+    def _strikes(self, finger: _Finger, t: float, resting: bool, key: int) -> bool:
+        """Is this touch-down a key press? (The hand's confidence was checked before.)"""
+        cfg = self.cfg
+        if resting or key < 0:
+            return False
+        if t - finger.last_press_t < cfg.debounce_s - _TIME_EPS_S:
+            return False
+        # A strike comes from a lift: within the window the fingertip was above the up threshold
+        # (a finger hovering in the hysteresis band, or settling, never was), and it came down
+        # from there fast enough. The first condition is what makes noise harmless: a finger
+        # creeping down through the hysteresis band would need a noise excursion above it and
+        # one below it within a few frames.
+        t_now, h_now, v_now = finger.history[-1]
+        lifted = [(tj, hj) for tj, hj, _ in finger.history if tj < t_now - _TIME_EPS_S and hj > cfg.up_height_m]
+        if not lifted:
+            return False
+        given = [-vj for _, _, vj in finger.history if math.isfinite(vj)]
+        if math.isfinite(v_now):
+            speed = max(given)
+        else:
+            speed = max((hj - h_now) / (t_now - tj) for tj, hj in lifted)
+        return speed >= cfg.min_down_velocity_mps
+
+    def _press(self, finger: _Finger, hand: int, f: int, t: float, downs: list) -> None:
+        """The finger's touch-down becomes a key-down now (its key is the one at touch-down)."""
+        finger.phase = Phase.DOWN
+        finger.code, finger.pending_code = finger.pending_code, None
+        finger.down_t = t
+        downs.append((finger.code, hand, f))
+
+    def _release(self, finger: _Finger, hand: int, f: int, t: float, ups: list) -> None:
+        """Let go of the finger's key now, or when its minimum dwell is over."""
+        if finger.code is None or finger.release_due is not None:
+            return
+        if t - finger.down_t >= self.cfg.min_dwell_s - _TIME_EPS_S:
+            ups.append((finger.code, hand, f))
+            finger.code = None
+        else:
+            finger.release_due = finger.down_t + self.cfg.min_dwell_s
+
+    def _emit(self, t: float, ups: list, downs: list) -> list[KeyEvent]:
+        """Order the frame's transitions and turn them into events, counting fingers per key."""
+        events = []
+        # Releases first, modifiers last among them; then presses, modifiers first.
+        for code, _, _ in sorted(ups, key=lambda u: (u[0] in MODIFIER_CODES, u[1], u[2])):
+            count = self._held.get(code, 0) - 1
+            if count <= 0:
+                self._held.pop(code, None)
+                events.append(KeyEvent(code, False, t))
+            else:
+                self._held[code] = count
+        for code, _, _ in sorted(downs, key=lambda d: (d[0] not in MODIFIER_CODES, d[1], d[2])):
+            count = self._held.get(code, 0)
+            self._held[code] = count + 1
+            if count == 0:
+                events.append(KeyEvent(code, True, t))
+        return events
