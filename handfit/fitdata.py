@@ -79,6 +79,18 @@ class Background:
     depth: np.ndarray
     threshold_m: float
 
+    def __post_init__(self) -> None:
+        # Fill the sensor's small holes (speckle dropouts) from their neighbours: a hole would
+        # otherwise count as "no desk here" and a fingertip on the desk would look out of place.
+        d = np.asarray(self.depth, dtype=np.float32)
+        for _ in range(4):
+            holes = d <= 0
+            if not holes.any():
+                break
+            grown = cv2.dilate(d, np.ones((3, 3), np.uint8))
+            d = np.where(holes, grown, d)
+        self.depth = d
+
     def at(self, uv: np.ndarray) -> np.ndarray:
         """(n, 2) pixel coordinates -> (n,) background depth (0 = unknown or outside the image)."""
         H, W = self.depth.shape

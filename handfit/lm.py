@@ -39,11 +39,13 @@ class LMConfig:
     """Every tolerance of the LM solver (metres, radians)."""
 
     iterations: int = 6
-    data_samples: int = 800
+    model_samples: int = 300         # clearly visible vertices paired with data, per step
+    data_samples: int = 500          # measurements paired with the model, per step
     sigma_m: float = 0.002            # a residual of this size costs 1
     huber_m: float = 0.004            # beyond this a pair's weight falls off as 1/|r|
     tangent_weight: float = 0.5       # weight of a pair's offset along the surface (normal: 1)
-    d2m_tangent_weight: float = 0.05  # the same for data->model pairs (see the step)
+    d2m_tangent_weight: float = 0.05  # the same for data->model pairs (see the step)...
+    d2m_plane_max_m: float = 0.006    # ...within this distance; beyond it point-to-point
     max_pair_m: float = 0.03          # pairs further apart are not the same surface
     min_facing: float = 0.15          # model->data pairs only where n . view > this (not grazing)
     inlier_m: float = 0.008           # for the coverage figures that make the confidence
@@ -53,7 +55,7 @@ class LMConfig:
     step_sigma_palm_t: float = 0.02
     step_sigma_palm_r: float = 0.2
     step_sigma_finger: float = 0.25
-    step_sigma_scale: float = 0.05
+    step_sigma_scale: float = 0.02
     temporal_sigma_palm_t: float = 0.03
     temporal_sigma_palm_r: float = 0.25
     temporal_sigma_finger: float = 0.8
@@ -67,6 +69,7 @@ class LMConfig:
     collision_min_m: float = 0.015
     collision_sigma_m: float = 0.002
     scale_sigma: float = 0.08
+    scale_fit_below_m: float = 0.004    # estimate the scale only while the fit is this good
     scale_range: tuple[float, float] = (0.8, 1.25)
 
 
@@ -121,8 +124,13 @@ class LMSolver:
 
     def solve(self, data: HandData, q0: np.ndarray, K: np.ndarray, rng: np.random.Generator, *,
               q_prev: np.ndarray | None = None, scale: float = 1.0, estimate_scale: bool = False,
-              iterations: int | None = None, rigid_first: int = 0) -> FitResult:
-        """Fit from q0. rigid_first: the first so many steps move the palm only (initialisation)."""
+              iterations: int | None = None, rigid_first: int = 0,
+              prior_weight: float = 1.0) -> FitResult:
+        """Fit from q0. rigid_first: the first so many steps move the palm only (initialisation);
+        prior_weight multiplies the pull towards q_prev (initialisation from a hypothesis pulls
+        harder towards the hypothesis' natural finger pose than tracking pulls towards the last
+        frame)."""
+        self._prior_weight = float(prior_weight)
         c = self.cfg
         m = self.model
         q = m.clamp(np.asarray(q0, dtype=float))
@@ -153,6 +161,8 @@ class LMSolver:
                 break
             facing = -np.einsum("ij,ij->i", N[vis], V[vis]) / np.linalg.norm(V[vis], axis=1)
             strict = np.flatnonzero(facing > c.min_facing)
+            if len(strict) > c.model_samples:
+                strict = np.sort(rng.choice(strict, c.model_samples, replace=False))
             # 2. model -> data: every clearly visible vertex.
             d1, j1 = data.tree.query(V[vis[strict]])
             history.append(float(np.mean(d1)))
@@ -172,7 +182,14 @@ class LMSolver:
                 Jv = np.concatenate([Jv, (V1[vis] - q[:3])[:, :, None]], axis=2)
             if not optimise_fingers(it):
                 Jv[:, :, 6:30] = 0.0
+            # The size of the hand is only judged once the pose fits: far off, a smaller or larger
+            # hand is the cheapest way to cover the data and the pose never recovers.
+            scale_free = estimate_scale and it >= n_iter // 2 and history[-1] < c.scale_fit_below_m
+            if estimate_scale and not scale_free:
+                Jv[:, :, 30] = 0.0
             A_sil, r_sil, sil_idx = self._silhouette_rows(data, q, s, V1, V, K, rng, n_par, it)
+            if A_sil is not None and estimate_scale and not scale_free:
+                A_sil[:, 30] = 0.0
             rows = np.concatenate([strict[ok1], k2[ok2]])      # into vis
             pj, pd = j1[ok1], ds[ok2]
             target = np.concatenate([data.points[pj], data.points[pd]])
@@ -187,7 +204,10 @@ class LMSolver:
             # Data->model pairs are point-to-plane only: a measurement's nearest vertex is a few
             # millimetres off along the surface by the mesh's sampling alone, and near the outline
             # always inwards, which would shrink the hand.
-            tw = np.concatenate([np.full(ok1.sum(), np.sqrt(c.tangent_weight)), np.full(ok2.sum(), np.sqrt(c.d2m_tangent_weight))])
+            # But a measurement far from every visible vertex (a fingertip the model has curled
+            # out of sight) must pull along the surface too, or nothing brings the finger back.
+            d2m_tw = np.where(d2[ok2] < c.d2m_plane_max_m, c.d2m_tangent_weight, 1.0)
+            tw = np.sqrt(np.concatenate([np.full(ok1.sum(), c.tangent_weight), d2m_tw]))
             M = tw[:, None, None] * np.eye(3) + (1.0 - tw)[:, None, None] * nrm[:, :, None] * nrm[:, None, :]
             A = (M @ J).reshape(-1, n_par) / c.sigma_m                                  # (3p, n_par)
             e = np.einsum("nij,nj->ni", M, V[idx] - target) / c.sigma_m                 # (p, 3)
@@ -211,7 +231,7 @@ class LMSolver:
                 step = np.linalg.solve(H + mu * np.diag(diag) + np.diag(self._step_w[:n_par]), -g)
                 q_new = np.clip(q + step[:30], self._lo, self._hi)
                 s_new = float(np.clip(s + step[30], *c.scale_range)) if estimate_scale else s
-                Vn = scaled(m.points(q_new, idx), q_new, s_new)
+                Vn = scaled(m.points(q_new, vis), q_new, s_new)[rows]   # each vertex skinned once
                 rn = np.einsum("nij,nj->ni", M, Vn - target).reshape(-1) / c.sigma_m
                 cost_new = (0.5 * np.sum(w * rn * rn) + self._priors(q_new, s_new, q_prev, estimate_scale, cost_only=True)
                             + self._silhouette_cost(data, q_new, s_new, sil_idx, K))
@@ -308,11 +328,12 @@ class LMSolver:
         cost = 0.0
         # temporal prior
         if q_prev is not None:
-            r = (q - q_prev) * self._temporal_w
+            tw = self._temporal_w * getattr(self, "_prior_weight", 1.0)
+            r = (q - q_prev) * tw
             cost += 0.5 * r @ r
             if not cost_only:
-                H[np.arange(30), np.arange(30)] += self._temporal_w ** 2
-                g[:30] += self._temporal_w * r
+                H[np.arange(30), np.arange(30)] += tw ** 2
+                g[:30] += tw * r
         # finger twists towards zero
         r = q[self._twist] / c.twist_sigma
         cost += 0.5 * r @ r

@@ -46,6 +46,7 @@ class TrackerConfig:
     lost_frames: int = 3
     min_points: int = 300              # fewer measurements: no hand
     typing_pose: bool = True           # try a typing (curled) hypothesis at initialisation
+    init_prior_weight: float = 3.0     # pull towards the hypothesis' fingers while initialising
 
 
 @dataclass
@@ -186,20 +187,41 @@ class HandTrack:
                     out.append(q)
         return out
 
+    def chamfer(self, q: np.ndarray, scale: float, data: HandData, K: np.ndarray) -> float:
+        """Symmetric fitting error (metres): visible model -> data plus data -> visible model.
+
+        Eq. 11 alone looks only from the model, so a hand fitted the wrong way round (fingers
+        where the wrist is) can score well by covering part of the data; the data side catches it.
+        """
+        m = self.model
+        V1 = m.vertices(q)
+        V = scaled(V1, q, scale)
+        vis = visible_vertices(V, vertex_normals(V1, m.faces, m._incidence), K)
+        if len(vis) < 20:
+            return float("inf")
+        d1, _ = data.tree.query(V[vis])
+        sample = self.rng.choice(len(data.points), min(800, len(data.points)), replace=False)
+        d2, _ = cKDTree(V[vis]).query(data.points[sample])
+        return float(np.mean(d1) + np.mean(d2))
+
     def initialise(self, data: HandData, K: np.ndarray):
-        best = None
-        for q0 in self.hypotheses(data):
-            r = self.lm.solve(data, q0, K, self.rng, scale=self.scale,
-                              iterations=self.cfg.init_iterations, rigid_first=3)
-            if best is None or r.residual_m < best.residual_m:
-                best = r
+        """Fit every hypothesis briefly, keep the best by the symmetric error, refine it."""
+        best, best_score = None, np.inf
+        hyps = self.hypotheses(data)
+        for q0 in hyps:
+            r = self.lm.solve(data, q0, K, self.rng, scale=self.scale, q_prev=q0,
+                              iterations=self.cfg.init_iterations, rigid_first=3,
+                              prior_weight=self.cfg.init_prior_weight)
+            score = self.chamfer(r.q, self.scale, data, K)
+            if score < best_score:
+                best, best_score = r, score
         if self.cfg.solver == "pmf":
             return self._fit(data, best.q, K, None)
         r = self.lm.solve(data, best.q, K, self.rng, scale=self.scale, estimate_scale=True,
                           iterations=self.cfg.init_refine_iterations)
         self.scale = r.scale
         self._residual = r.residual_m
-        return r.q, best.iterations * len(self.hypotheses(data)) + r.iterations
+        return r.q, best.iterations * len(hyps) + r.iterations
 
 
 class Tracker:

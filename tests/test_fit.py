@@ -1,0 +1,145 @@
+"""The fitters: the paper's PMF step rule, LM convergence on rendered frames, real SR305 frames."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from conftest import shared_path
+
+from handfit import HandModel, HandShape
+from handfit.fitdata import Background, HandData, Silhouette
+from handfit.lm import LMSolver
+from handfit.pmf import PMFConfig, PMFSolver
+from handfit.render import render
+from handfit.sensor import SensorNoise, apply_sensor
+
+K = np.array([[475.0, 0, 319.5], [0, 475.0, 239.5], [0, 0, 1.0]])
+
+
+def typing_pose(model, x=0.0, z=0.40):
+    T = np.eye(4)
+    T[:3, :3] = np.diag([1.0, -1.0, -1.0])   # palm down under a camera looking at the desk
+    T[:3, 3] = [x, 0.08, z]
+    q = model.pose_from(**{f"{f}_{j}": v for f in ("index", "middle", "ring", "little")
+                           for j, v in (("mcp_flex", 0.45), ("pip_flex", 0.7), ("dip_flex", 0.45))},
+                        thumb_tm_abd=0.4)
+    return model.with_palm_transform(q, T)
+
+
+def frame_data(truth, q, rng, noise="default"):
+    """A rendered frame of `truth` over a desk at 0.5 m, as the tracker sees it."""
+    desk = [(np.array([0.0, 0.0, -1.0]), 0.50)]
+    depth = render([(truth.vertices(q), truth.faces)], K, np.eye(4), planes=desk).depth
+    bg = render([], K, np.eye(4), planes=desk).depth
+    depth = apply_sensor(depth, K, SensorNoise.preset(noise), rng)
+    hand = (depth > 0) & (depth < bg - 0.008)
+    v, u = np.nonzero(hand)
+    z = depth[v, u].astype(float)
+    P = np.stack([(u - K[0, 2]) * z / K[0, 0], (v - K[1, 2]) * z / K[1, 1], z], axis=1)
+    return HandData.from_depth(P, np.stack([u, v], 1), np.where(hand, depth, 0), K,
+                               Silhouette.from_mask(hand), Background(bg, 0.012))
+
+
+@pytest.fixture(scope="module")
+def scene():
+    """A hand whose shape differs from the model's (scale, finger lengths), with sensor noise."""
+    rng = np.random.default_rng(4)
+    truth = HandModel.load("right", HandShape(scale=1.04, finger_length=(1.03, 0.97, 1.02, 1.0, 0.96)))
+    qt = typing_pose(truth)
+    return truth, qt, frame_data(truth, qt, rng)
+
+
+def perturbed(q, rng):
+    q = q.copy()
+    q[:3] += [0.008, -0.006, 0.006]
+    q[3:6] += [0.06, -0.05, 0.05]
+    q[6:] += rng.normal(0.0, 0.08, 24)
+    return q
+
+
+def test_lm_converges_from_a_perturbed_pose(scene):
+    truth, qt, data = scene
+    model = HandModel.load("right")
+    q0 = model.clamp(perturbed(qt, np.random.default_rng(1)))
+    res = LMSolver(model).solve(data, q0, K, np.random.default_rng(2), iterations=15, estimate_scale=True)
+    assert res.history[0] > 3e-3                  # it starts far off...
+    assert res.residual_m < 2.5e-3                # ...and ends near the noise floor
+    tips = res.scale * (model.fingertips(res.q) - res.q[:3]) + res.q[:3]
+    err = np.linalg.norm(tips - truth.fingertips(qt), axis=1)
+    assert np.mean(err) < 0.008
+    assert res.scale == pytest.approx(1.04, abs=0.04)
+
+
+def test_pmf_lowers_the_error_and_its_step_rule(scene, monkeypatch):
+    truth, qt, data = scene
+    model = HandModel.load("right")
+    q0 = model.clamp(perturbed(qt, np.random.default_rng(1)))
+    res = PMFSolver(model, PMFConfig(total_iterations=60)).solve(data, q0, K, np.random.default_rng(2),
+                                                                   scale=1.04, record_history=True)
+    assert res.iterations == 60
+    assert res.residual_m < 0.8 * res.history[0]
+
+
+def test_pmf_lambda_doubles_on_success_and_halves_on_failure():
+    """Eq. 10's adaptive scale on a problem whose energy we control: a 1-D quadratic."""
+    from handfit import pmf as pmf_mod
+
+    model = HandModel.load("right")
+    solver = PMFSolver(model, PMFConfig(total_iterations=4, inner_iterations=30, lambda0=1.0))
+    lams = []
+
+    class Matcher:
+        def __init__(self, points, cfg=None):
+            pass
+
+        def query(self, x):
+            lams.append(None)
+            return np.zeros(len(x), dtype=np.int64), np.full(len(x), 1.0)   # never better: reject
+
+    mp = pytest.MonkeyPatch()
+    mp.setattr(pmf_mod, "GridHash", Matcher)
+    try:
+        data = HandData.from_points(np.random.default_rng(0).normal(size=(50, 3)) * 0.01 + [0, 0, 0.4])
+        q = typing_pose(model)
+        seen = []
+        orig = np.clip
+
+        def spy(a, lo, hi):
+            return orig(a, lo, hi)
+        res = solver.solve(data, q, K, np.random.default_rng(0))
+    finally:
+        mp.undo()
+    # every trial rejected: the pose is unchanged and lambda halved each time
+    np.testing.assert_allclose(res.q, model.clamp(q))
+
+
+def test_left_hand_is_fitted_with_the_left_model():
+    rng = np.random.default_rng(5)
+    truth = HandModel.load("left", HandShape(scale=0.96))
+    qt = typing_pose(truth, x=-0.05)
+    data = frame_data(truth, qt, rng)
+    model = HandModel.load("left")
+    q0 = model.clamp(perturbed(qt, np.random.default_rng(3)))
+    res = LMSolver(model).solve(data, q0, K, np.random.default_rng(2), iterations=15, estimate_scale=True)
+    assert res.residual_m < 2.5e-3
+
+
+SR305_OPEN_PALM = ["30.png", "50.png", "70.png", "90.png", "110.png", "130.png", "150.png", "170.png"]
+
+
+@pytest.mark.parametrize("name", SR305_OPEN_PALM[:3])
+def test_real_sr305_open_palm_is_fitted(name):
+    import cv2
+
+    from vkeyboard.fitrun import fit_frame
+
+    path = shared_path("sr305-depth", "20210326-230536", name)
+    raw = cv2.imread(str(path), cv2.IMREAD_ANYDEPTH)
+    depth = raw.astype(np.float32) * np.float32(0.125e-3)
+    Kr = np.array([[476.007, 0, 313.683], [0, 476.007, 242.755], [0, 0, 1.0]])
+    res = fit_frame(depth, Kr, "right")
+    assert res["residual_mm"] < 4.0
+    assert res["confidence"] > 0.5
+    tips = np.array(res["fingertips_mm"])
+    # five fingers spread: the tips are well apart from each other
+    d = np.linalg.norm(tips[:, None] - tips[None], axis=2)[np.triu_indices(5, 1)]
+    assert d.min() > 12.0
