@@ -137,7 +137,7 @@ class HandData:
 
         points: (n, 3) camera frame; pixels: (n, 2) int (u, v); depth: (H, W) float32 metres.
         """
-        normals = depth_normals(pixels, depth, K)
+        normals = depth_normals(pixels, depth, K, step=3)
         # Outline points: the sensor loses the last pixels before a depth edge, so the nearest
         # measurement to a model point beyond the outline is not its true partner.
         valid = (depth > 0).astype(np.uint8)

@@ -38,7 +38,7 @@ _COLLISION_NAMES = sorted({f"{f}_{j}" for a, b, j in _COLLISION_PAIRS for f in (
 class LMConfig:
     """Every tolerance of the LM solver (metres, radians)."""
 
-    iterations: int = 6
+    iterations: int = 4
     model_samples: int = 300         # clearly visible vertices paired with data, per step
     data_samples: int = 500          # measurements paired with the model, per step
     sigma_m: float = 0.002            # a residual of this size costs 1
@@ -47,21 +47,25 @@ class LMConfig:
     d2m_tangent_weight: float = 0.05  # the same for data->model pairs (see the step)...
     d2m_plane_max_m: float = 0.006    # ...within this distance; beyond it point-to-point
     max_pair_m: float = 0.03          # pairs further apart are not the same surface
+    rigid_above_m: float = 0.004      # starting this far off: the first steps move the palm only
+    rigid_steps: int = 2
+    normal_agreement: float = 0.3     # pairs whose normals disagree more (cosine) are not either
     min_facing: float = 0.15          # model->data pairs only where n . view > this (not grazing)
     inlier_m: float = 0.008           # for the coverage figures that make the confidence
     damping: float = 1e-3
+    check_steps: bool = True          # accept a step only if it lowers the cost (else damp more)
     # A step larger than these costs as much as a pair off by sigma_m: a trust region with units,
     # which keeps DOFs the data hardly sees from taking wild steps.
     step_sigma_palm_t: float = 0.02
     step_sigma_palm_r: float = 0.2
-    step_sigma_finger: float = 0.25
+    step_sigma_finger: float = 0.06
     step_sigma_scale: float = 0.02
     temporal_sigma_palm_t: float = 0.03
     temporal_sigma_palm_r: float = 0.25
     temporal_sigma_finger: float = 0.8
     twist_sigma: float = 0.1
     dip_pip_ratio: float = 0.67        # the DIP follows the PIP (one tendon drives both)
-    dip_coupling_sigma: float = 0.15
+    dip_coupling_sigma: float = 0.35
     silhouette_samples: int = 300
     silhouette_weight: float = 1.0
     desk_tolerance_m: float = 0.003     # skin may sink this far into the desk (soft pad, noise)
@@ -125,11 +129,13 @@ class LMSolver:
     def solve(self, data: HandData, q0: np.ndarray, K: np.ndarray, rng: np.random.Generator, *,
               q_prev: np.ndarray | None = None, scale: float = 1.0, estimate_scale: bool = False,
               iterations: int | None = None, rigid_first: int = 0,
-              prior_weight: float = 1.0) -> FitResult:
+              prior_weight: float = 1.0, final_pairs: bool = True) -> FitResult:
         """Fit from q0. rigid_first: the first so many steps move the palm only (initialisation);
         prior_weight multiplies the pull towards q_prev (initialisation from a hypothesis pulls
         harder towards the hypothesis' natural finger pose than tracking pulls towards the last
-        frame)."""
+        frame). final_pairs: pair up once more after the last step, so that residual_m and the
+        coverages describe the returned pose (False: they describe the pose before the last
+        step, and the solve is one pairing cheaper, as the tracker uses it)."""
         self._prior_weight = float(prior_weight)
         c = self.cfg
         m = self.model
@@ -141,12 +147,15 @@ class LMSolver:
         n_iter = c.iterations if iterations is None else iterations
         stats = (0.0, 0.0)
         accepted = 0
+        steps = 0
 
         def optimise_fingers(it: int) -> bool:
-            # From far away, rigid steps first: otherwise the fingers bend to explain a misplaced palm.
-            return it >= rigid_first
+            # From far away, rigid steps first: otherwise the fingers bend to explain a misplaced
+            # palm and stay bent. "Far" is asked for, or seen in the first step's error.
+            far = history and history[0] > c.rigid_above_m
+            return it >= max(rigid_first, c.rigid_steps if far else 0)
 
-        for it in range(n_iter + 1):
+        for it in range(n_iter + (1 if final_pairs else 0)):
             # 1. the posed hand and what the camera sees of it.
             V1 = m.vertices(q)
             V = scaled(V1, q, s)
@@ -167,15 +176,20 @@ class LMSolver:
             d1, j1 = data.tree.query(V[vis[strict]])
             history.append(float(np.mean(d1)))
             ok1 = d1 < c.max_pair_m
+            if c.normal_agreement > -1.0:       # a partner on another finger faces another way
+                ok1 &= np.einsum("ij,ij->i", N[vis[strict]], data.normals[j1]) > c.normal_agreement
             if data.boundary is not None:        # an outline point is nobody's true partner
                 ok1 &= ~data.boundary[j1]
             # 3. data -> model.
             ds = rng.choice(len(data.points), min(c.data_samples, len(data.points)), replace=False)
             d2, k2 = cKDTree(V[vis]).query(data.points[ds])
             ok2 = d2 < c.max_pair_m
+            if c.normal_agreement > -1.0:
+                ok2 &= np.einsum("ij,ij->i", N[vis[k2]], data.normals[ds]) > c.normal_agreement
             stats = (float(np.mean(d1 < c.inlier_m)), float(np.mean(d2 < c.inlier_m)))
             if it == n_iter:
                 break
+            steps += 1
             Jv = m.jacobian(q, vis)
             Jv[:, :, 3:] *= s
             if estimate_scale:
@@ -190,6 +204,8 @@ class LMSolver:
             A_sil, r_sil, sil_idx = self._silhouette_rows(data, q, s, V1, V, K, rng, n_par, it)
             if A_sil is not None and estimate_scale and not scale_free:
                 A_sil[:, 30] = 0.0
+            if A_sil is not None and not optimise_fingers(it):
+                A_sil[:, 6:30] = 0.0
             rows = np.concatenate([strict[ok1], k2[ok2]])      # into vis
             pj, pd = j1[ok1], ds[ok2]
             target = np.concatenate([data.points[pj], data.points[pd]])
@@ -231,6 +247,12 @@ class LMSolver:
                 step = np.linalg.solve(H + mu * np.diag(diag) + np.diag(self._step_w[:n_par]), -g)
                 q_new = np.clip(q + step[:30], self._lo, self._hi)
                 s_new = float(np.clip(s + step[30], *c.scale_range)) if estimate_scale else s
+                if not c.check_steps:
+                    # Tracking: the trust region (step_sigma_*) keeps steps small enough to take
+                    # them unchecked, which saves re-skinning and re-scoring every trial.
+                    accepted += 1
+                    q, s = q_new, s_new
+                    break
                 Vn = scaled(m.points(q_new, vis), q_new, s_new)[rows]   # each vertex skinned once
                 rn = np.einsum("nij,nj->ni", M, Vn - target).reshape(-1) / c.sigma_m
                 cost_new = (0.5 * np.sum(w * rn * rn) + self._priors(q_new, s_new, q_prev, estimate_scale, cost_only=True)
@@ -242,7 +264,7 @@ class LMSolver:
                     break
                 mu *= 5.0
         residual = history[-1] if history else float("inf")
-        return FitResult(q=q, scale=s, residual_m=residual, iterations=max(len(history) - 1, 0),
+        return FitResult(q=q, scale=s, residual_m=residual, iterations=steps,
                          history=history, m2d_inliers=stats[0], d2m_inliers=stats[1], accepted=accepted)
 
     def _silhouette_rows(self, data, q, s, V1, V, K, rng, n_par, it):
@@ -354,7 +376,11 @@ class LMSolver:
         over = np.maximum(q - self._hi, 0) + np.minimum(q - self._lo, 0)
         cost += 0.5 * np.sum((over / c.limit_sigma) ** 2)
         # interpenetration of neighbouring fingers
-        P, Jp = self.model.joint_jacobian(q, _COLLISION_NAMES)
+        if cost_only:
+            pts = self.model.joints(q)
+            P, Jp = np.array([pts[nm] for nm in _COLLISION_NAMES]), None
+        else:
+            P, Jp = self.model.joint_jacobian(q, _COLLISION_NAMES)
         P = scaled(P, q, s)
         pos = {nm: i for i, nm in enumerate(_COLLISION_NAMES)}
         for a, b, j in _COLLISION_PAIRS:

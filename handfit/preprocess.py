@@ -91,6 +91,8 @@ class PreprocessConfig:
         lie within its bounding box grown by this margin.
     left_is_image_left: with two hands, the one with the smaller image u is "left".
     stride: back-project every stride-th pixel in u and v (1 = all pixels); masks stay full.
+        2 by default: about 5,000 points a hand at 45 cm, a quarter of the work for the fitter
+        and still several measurements per skin vertex.
     """
 
     z_min_m: float = 0.1
@@ -119,7 +121,7 @@ class PreprocessConfig:
     track_gate_m: float = 0.15
     split_margin_m: float = 0.03
     left_is_image_left: bool = True
-    stride: int = 1
+    stride: int = 2
 
     def __post_init__(self) -> None:
         positive = ("z_max_m", "background_threshold_m", "gaussian_sigma_px", "flying_jump_m",
@@ -501,13 +503,16 @@ class Preprocessor:
             if np.all((seeds >= lo) & (seeds <= hi)):
                 # 2-means in the x-y plane started from the previous centroids (a few Lloyd steps:
                 # the hands move little between frames).
+                # The means are found on every 8th point (the same result to well under a
+                # millimetre, at an eighth of the cost); every point is then assigned once.
+                sub = xy[::8]
                 for _ in range(5):
-                    d = ((xy[:, None, :] - seeds[None, :, :]) ** 2).sum(axis=2)
-                    side = np.argmin(d, axis=1)
-                    if side.min() == side.max():
+                    side = (np.sum((sub - seeds[0]) ** 2, axis=1) > np.sum((sub - seeds[1]) ** 2, axis=1))
+                    if side.all() or not side.any():
                         break
-                    seeds = np.array([xy[side == j].mean(axis=0) for j in (0, 1)])
-                parts = [side == 0, side == 1]
+                    seeds = np.array([sub[~side].mean(axis=0), sub[side].mean(axis=0)])
+                side = np.sum((xy - seeds[0]) ** 2, axis=1) > np.sum((xy - seeds[1]) ** 2, axis=1)
+                parts = [~side, side]
         if parts is None:
             x = xy[:, 0]
             lo, hi = np.percentile(x, [1, 99])

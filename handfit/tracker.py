@@ -37,7 +37,7 @@ class TrackerConfig:
     """Thresholds of tracking (metres, seconds, frames)."""
 
     solver: str = "lm"                 # "lm" (ours) or "pmf" (the paper's)
-    lm_iterations: int = 6
+    lm_iterations: int = 4
     init_iterations: int = 8           # per hypothesis (the first 3 rigid)
     init_refine_iterations: int = 12
     scale_frames: int = 30             # estimate the scale over the first second at 30 fps
@@ -103,6 +103,7 @@ class HandTrack:
                 st.lost = True
             self.reset()
             return st
+        self._coverage = None
         if self.q is None:
             q, it = self.initialise(data, K)
             st.initialised = True
@@ -111,7 +112,8 @@ class HandTrack:
             if self.q_prev is not None:      # constant-velocity prediction of the palm
                 q0[:3] += 0.5 * (self.q[:3] - self.q_prev[:3])
             q, it = self._fit(data, q0, K, self.q)
-        conf = self.confidence(q, data, K)
+        cover = getattr(self, "_coverage", None)
+        conf = self._confidence_from(*cover) if cover is not None else self.confidence(q, data, K)
         self.q_prev, self.q = self.q, q
         self.frames += 1
         if self.frames >= self.cfg.scale_frames:
@@ -138,10 +140,16 @@ class HandTrack:
             est = not self.scale_frozen
             r = self.lm.solve(data, q0, K, self.rng, q_prev=q_prev, scale=self.scale, estimate_scale=est,
                               iterations=self.cfg.lm_iterations if iterations is None else iterations,
-                              rigid_first=rigid_first)
+                              rigid_first=rigid_first, final_pairs=False)
             self.scale = r.scale
         self._residual = r.residual_m
+        # The LM's last pairing measured both coverages already (PMF: measure them afresh).
+        self._coverage = (r.m2d_inliers, r.d2m_inliers) if self.cfg.solver == "lm" else None
         return r.q, r.iterations
+
+    @staticmethod
+    def _confidence_from(model_covered: float, data_covered: float) -> float:
+        return float(np.clip((min(model_covered, data_covered) - 0.5) / 0.4, 0.0, 1.0))
 
     def confidence(self, q: np.ndarray, data: HandData, K: np.ndarray) -> float:
         """min(model coverage, data coverage) mapped to 0..1 (see the module docstring)."""
@@ -154,8 +162,7 @@ class HandTrack:
         d1, _ = data.tree.query(V[vis])
         sample = self.rng.choice(len(data.points), min(600, len(data.points)), replace=False)
         d2, _ = cKDTree(V[vis]).query(data.points[sample])
-        cover = min(np.mean(d1 < self.cfg.inlier_m), np.mean(d2 < self.cfg.inlier_m))
-        return float(np.clip((cover - 0.5) / 0.4, 0.0, 1.0))
+        return self._confidence_from(np.mean(d1 < self.cfg.inlier_m), np.mean(d2 < self.cfg.inlier_m))
 
     # -- initialisation from the point cloud ------------------------------------------------------
     def hypotheses(self, data: HandData) -> list[np.ndarray]:
@@ -249,7 +256,14 @@ class Tracker:
         static reference frame the observation was subtracted from (None: none);
         background_threshold_m: preprocessing's difference threshold plus the noise margin.
         Returns [left state, right state]."""
-        bg = Background(np.asarray(background, np.float32), background_threshold_m) if background is not None else None
+        bg = None
+        if background is not None:
+            # The reference frame is static: prepare it (hole filling) once, not every frame.
+            key = (id(background), background_threshold_m)
+            if getattr(self, "_bg_key", None) != key:
+                self._bg_key = key
+                self._bg = Background(np.asarray(background, np.float32), background_threshold_m)
+            bg = self._bg
         per_label = {h: None for h in HANDS}
         fg = observation.depth_filtered > 0
         sil = Silhouette.from_mask(fg) if fg.any() else None

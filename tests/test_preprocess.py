@@ -45,7 +45,7 @@ def run(pre, blobs, rng=None):
 
 def test_background_subtraction_finds_two_hands_labelled_by_x():
     depth, background = scene([(80, 120, 36), (240, 120, 36)])
-    obs = Preprocessor().process(depth, K, background)
+    obs = Preprocessor(PreprocessConfig(stride=1)).process(depth, K, background)
     assert obs.mode == "background"
     assert [h.label for h in obs.hands] == ["left", "right"]
     left, right = obs.hands
@@ -198,9 +198,10 @@ def test_back_projection_inverts_projection():
 
 def test_stride_subsamples_points_but_not_the_mask():
     depth, bg = scene([(160, 120, 40)])
-    full = Preprocessor().process(depth, K, bg).hands[0]
+    full = Preprocessor(PreprocessConfig(stride=1)).process(depth, K, bg).hands[0]
     sub = Preprocessor(PreprocessConfig(stride=2)).process(depth, K, bg).hands[0]
     assert (sub.mask == full.mask).all()
+    assert PreprocessConfig().stride == 2     # the default: the fitter works on every other pixel
     assert abs(sub.points.shape[0] - full.points.shape[0] / 4) < 0.05 * full.points.shape[0]
     assert (sub.pixels % 2 == 0).all()
 

@@ -14,7 +14,18 @@ from .errors import UserError
 
 # Subcommand modules under vkeyboard.commands, in the order `--help` lists them.
 COMMANDS = [
+    "demo",
     "render",
+    "fit",
+    "eval",
+    "run",
+    "check",
+    "control",
+    "layout",
+    "devices",
+    "record",
+    "simulate",
+    "preview",
 ]
 
 

@@ -28,6 +28,27 @@ class FitFigures:
     confident: float = 0.35          # a tracked hand below this confidence counts as lost
 
 
+def full_resolution_error(model, state, hand_obs, depth_filtered: np.ndarray, K: np.ndarray) -> float:
+    """Eq. 11 against every measured pixel of the hand (the tracker fits a stride subsample).
+
+    The mean over the visible skin vertices at the fitted pose of the distance to the nearest
+    measurement, metres.
+    """
+    from scipy.spatial import cKDTree
+
+    from handfit.fitdata import visible_vertices
+    from handfit.lm import scaled
+    from handfit.preprocess import back_project
+
+    v, u = np.nonzero(hand_obs.mask & (depth_filtered > 0))
+    pts = back_project(u, v, depth_filtered[v, u].astype(np.float64), K)
+    V1 = model.vertices(state.q)
+    V = scaled(V1, state.q, state.scale)
+    vis = visible_vertices(V, model.normals(state.q), K)
+    d, _ = cKDTree(pts).query(V[vis])
+    return float(np.mean(d))
+
+
 def _palm_normal(seq) -> np.ndarray | None:
     if seq.gt_plane is None:
         return None
@@ -62,7 +83,10 @@ def fit_sequence(seq, solver: str = "lm", *, max_frames: int | None = None, seed
             gt = seq.gt_fingertips[i, k] if seq.gt_fingertips is not None else None
             in_view = gt is not None and np.isfinite(gt).all(axis=1).sum() >= _IN_VIEW_MIN_TIPS
             if st.present:
-                residuals.append(st.residual_m)
+                hand_obs = obs.hand(st.label)
+                residuals.append(full_resolution_error(tracker.tracks[st.label].model, st, hand_obs,
+                                                       obs.depth_filtered, K)
+                                 if hand_obs is not None else st.residual_m)
                 iters.append(st.iterations)
                 shapes[st.label].append(st.scale)
             if gt is not None and in_view:
