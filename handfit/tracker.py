@@ -39,7 +39,7 @@ class TrackerConfig:
     solver: str = "lm"                 # "lm" (ours) or "pmf" (the paper's)
     lm_iterations: int = 4
     init_iterations: int = 8           # per hypothesis (the first 3 rigid)
-    init_refine_iterations: int = 12
+    init_refine_iterations: int = 30
     scale_frames: int = 30             # estimate the scale over the first second at 30 fps
     inlier_m: float = 0.008
     confidence_lost: float = 0.35      # below this for `lost_frames` frames: lost

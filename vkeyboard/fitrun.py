@@ -148,7 +148,7 @@ def fit_frame(depth: np.ndarray, K: np.ndarray, side: str = "right", background:
     s = st.scale
     wrist = st.q[:3]
     return {
-        "residual_mm": _mm(st.residual_m),
+        "residual_mm": _mm(full_resolution_error(track.model, st, hand, obs.depth_filtered, K)),
         "fingertips_mm": np.round(1000.0 * st.fingertips, 2).tolist(),
         "joints_mm": {k: np.round(1000.0 * (s * (v - wrist) + wrist), 2).tolist() for k, v in joints.items()},
         "iterations": int(st.iterations),
