@@ -92,7 +92,7 @@ def test_no_files_gives_the_defaults(layers):
     config = load(layers)
     assert config.sources == []
     assert config.sink == SinkConfig(spec="uinput", max_hold_s=10.0)
-    assert config.source.spec == "synthetic" and config.layout.name == "us-qwerty"
+    assert config.source.spec == "auto" and config.layout.name == "us-qwerty"
     assert config.tracker == TrackerConfig(solver="lm", hands=2)
     assert config.calibration.path is None
 

@@ -11,7 +11,7 @@ other `press` keys as the layers below set them):
 A file looks like:
 
     version: 1
-    source:  {spec: synthetic, fast: false, loop: false}
+    source:  {spec: auto, fast: false, loop: false}
     sink:    {spec: uinput, max_hold_s: 10}
     layout:  {name: us-qwerty}
     calibration: {path: calibration.yaml}
@@ -94,9 +94,11 @@ PATH = {"path": True}
 
 @dataclass(frozen=True)
 class SourceConfig:
-    """Where depth frames come from: "synthetic" (the virtual typist) or "replay:FILE"."""
+    """Where depth frames come from: "auto" (the first connected depth camera), "openni2",
+    "realsense", "replay:FILE" or "synthetic" (the virtual typist). The default is "auto", never
+    the virtual typist: a service must not type a simulated sentence into the desktop."""
 
-    spec: str = "synthetic"
+    spec: str = "auto"
     fast: bool = False   # do not pace frames to the source's clock (replays, tests)
     loop: bool = False   # start a replay again at its end
 

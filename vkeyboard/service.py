@@ -106,6 +106,20 @@ def _source_options(cfg: Config) -> dict:
     return {}
 
 
+def resolve_source(spec: str) -> str:
+    """"auto": the backend of the first connected, supported depth camera (one line if none)."""
+    if spec != "auto":
+        return spec
+    from .devices import list_devices
+    from .errors import UserError
+
+    found = list_devices()
+    if not found:
+        raise UserError("no depth camera connected (run `vkeyboard devices`); to try vkeyboard without one: "
+                        "vkeyboard run --source synthetic --sink stdout")
+    return found[0].model.backend
+
+
 def build(cfg: Config):
     """(open_source factory, KeyboardPipeline, layout) for a configuration."""
     from .plane import KeyPlane
@@ -113,7 +127,7 @@ def build(cfg: Config):
 
     layout = Layout.load(cfg.layout.name)
     keyplane = _calibration_keyplane(cfg, layout)
-    spec = cfg.source.spec
+    spec = resolve_source(cfg.source.spec)
     opts = _source_options(cfg)
     # Probe the source once for its reference frame (and, for the virtual typist, its desk).
     probe = opened_source(spec, **opts)
