@@ -97,7 +97,7 @@ class PreprocessConfig:
 
     z_min_m: float = 0.1
     z_max_m: float = 3.0
-    background_threshold_m: float = 0.008
+    background_threshold_m: float = 0.005
     gaussian_sigma_px: float = 0.85
     speckle_min_pixels: int = 60
     flying_jump_m: float = 0.012

@@ -47,6 +47,10 @@ class TrackerConfig:
     min_points: int = 300              # fewer measurements: no hand
     typing_pose: bool = True           # try a typing (curled) hypothesis at initialisation
     init_prior_weight: float = 3.0     # pull towards the hypothesis' fingers while initialising
+    predict_gain: float = 0.7          # fraction of the last frame's motion carried forward
+    retry_every: int = 3               # every so many frames one finger is refitted from neutral
+    retry_iterations: int = 4
+    retry_gain_m: float = 0.0001       # keep the refit if the symmetric error drops this much
 
 
 @dataclass
@@ -84,9 +88,14 @@ class HandTrack:
         self.lm = LMSolver(model, lm_cfg)
         self.pmf = PMFSolver(model, pmf_cfg)
         self.rng = rng
+        # The natural typing posture each finger restarts from (see retry_finger).
+        self._neutral = model.pose_from(**{f"{f}_{j}": v for f in ("index", "middle", "ring", "little")
+                                         for j, v in (("mcp_flex", 0.35), ("pip_flex", 0.6), ("dip_flex", 0.4))},
+                                      thumb_tm_abd=0.3, thumb_mcp_flex=0.2, thumb_ip_flex=0.2)
         self.reset()
 
     def reset(self) -> None:
+        self._retry_turn = 0
         self.q: np.ndarray | None = None
         self.q_prev: np.ndarray | None = None
         self.scale = 1.0
@@ -109,9 +118,13 @@ class HandTrack:
             st.initialised = True
         else:
             q0 = self.q.copy()
-            if self.q_prev is not None:      # constant-velocity prediction of the palm
-                q0[:3] += 0.5 * (self.q[:3] - self.q_prev[:3])
+            if self.q_prev is not None:
+                # Constant-velocity prediction: a striking finger covers 2 cm in a frame or two,
+                # more than a few damped steps can follow from a standing start.
+                q0 = self.model.clamp(q0 + self.cfg.predict_gain * (self.q - self.q_prev))
             q, it = self._fit(data, q0, K, self.q)
+            if self.cfg.solver == "lm" and self.cfg.retry_every > 0 and self.frames % self.cfg.retry_every == 0:
+                q = self.retry_finger(data, q, K)
         cover = getattr(self, "_coverage", None)
         conf = self._confidence_from(*cover) if cover is not None else self.confidence(q, data, K)
         self.q_prev, self.q = self.q, q
@@ -131,6 +144,31 @@ class HandTrack:
             self.reset()
         st.ms = 1000.0 * (time.perf_counter() - t0)
         return st
+
+    def retry_finger(self, data: HandData, q: np.ndarray, K: np.ndarray) -> np.ndarray:
+        """Give one finger (in turn) a fresh start from its natural typing posture.
+
+        A finger the fit has curled under the hand (or straightened past its data) sits in a
+        local minimum that small steps never leave, and it explains too little data to make the
+        hand's confidence drop. Refitting from the neutral posture and keeping whichever pose
+        explains the data better (the symmetric error) repairs it within a few frames.
+        """
+        m = self.model
+        finger = ("thumb", "index", "middle", "ring", "little")[self._retry_turn % 5]
+        self._retry_turn += 1
+        q_alt = q.copy()
+        for i, name in enumerate(m.dof_names):
+            if name.startswith(finger + "_"):
+                q_alt[i] = self._neutral[i]
+        r = self.lm.solve(data, q_alt, K, self.rng, q_prev=None, scale=self.scale,
+                          iterations=self.cfg.retry_iterations, final_pairs=False)
+        seed = int(self.rng.integers(1 << 30))
+        before = self.chamfer(q, self.scale, data, K, seed=seed)
+        after = self.chamfer(r.q, self.scale, data, K, seed=seed)
+        if after < before - self.cfg.retry_gain_m:
+            self._coverage = (r.m2d_inliers, r.d2m_inliers)
+            return r.q
+        return q
 
     def _fit(self, data: HandData, q0: np.ndarray, K: np.ndarray, q_prev: np.ndarray | None,
              iterations: int | None = None, rigid_first: int = 0):
@@ -194,7 +232,7 @@ class HandTrack:
                     out.append(q)
         return out
 
-    def chamfer(self, q: np.ndarray, scale: float, data: HandData, K: np.ndarray) -> float:
+    def chamfer(self, q: np.ndarray, scale: float, data: HandData, K: np.ndarray, seed: int | None = None) -> float:
         """Symmetric fitting error (metres): visible model -> data plus data -> visible model.
 
         Eq. 11 alone looks only from the model, so a hand fitted the wrong way round (fingers
@@ -207,7 +245,8 @@ class HandTrack:
         if len(vis) < 20:
             return float("inf")
         d1, _ = data.tree.query(V[vis])
-        sample = self.rng.choice(len(data.points), min(800, len(data.points)), replace=False)
+        rng = self.rng if seed is None else np.random.default_rng(seed)
+        sample = rng.choice(len(data.points), min(800, len(data.points)), replace=False)
         d2, _ = cKDTree(V[vis]).query(data.points[sample])
         return float(np.mean(d1) + np.mean(d2))
 
@@ -228,7 +267,10 @@ class HandTrack:
                           iterations=self.cfg.init_refine_iterations)
         self.scale = r.scale
         self._residual = r.residual_m
-        return r.q, best.iterations * len(hyps) + r.iterations
+        q = r.q
+        for _ in range(5):                   # every finger once from its neutral posture
+            q = self.retry_finger(data, q, K)
+        return q, best.iterations * len(hyps) + r.iterations + 5 * self.cfg.retry_iterations
 
 
 class Tracker:
@@ -251,7 +293,7 @@ class Tracker:
             t.reset()
 
     def update(self, observation, background: np.ndarray | None = None,
-               background_threshold_m: float = 0.012) -> list[HandState]:
+               background_threshold_m: float = 0.007) -> list[HandState]:
         """observation: handfit.preprocess.Observation; background: (H, W) float32 metres, the
         static reference frame the observation was subtracted from (None: none);
         background_threshold_m: preprocessing's difference threshold plus the noise margin.

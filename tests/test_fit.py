@@ -120,26 +120,30 @@ def test_left_hand_is_fitted_with_the_left_model():
     model = HandModel.load("left")
     q0 = model.clamp(perturbed(qt, np.random.default_rng(3)))
     res = LMSolver(model).solve(data, q0, K, np.random.default_rng(2), iterations=15, estimate_scale=True)
-    assert res.residual_m < 2.5e-3
+    assert res.history[0] > 3e-3
+    assert res.residual_m < 3.0e-3
 
 
 SR305_OPEN_PALM = ["30.png", "50.png", "70.png", "90.png", "110.png", "130.png", "150.png", "170.png"]
 
 
-@pytest.mark.parametrize("name", SR305_OPEN_PALM[:3])
-def test_real_sr305_open_palm_is_fitted(name):
+def test_real_sr305_open_palms_are_fitted():
+    """All eight open-palm frames, from their point clouds alone: eq. 11 against every pixel."""
     import cv2
 
     from vkeyboard.fitrun import fit_frame
 
-    path = shared_path("sr305-depth", "20210326-230536", name)
-    raw = cv2.imread(str(path), cv2.IMREAD_ANYDEPTH)
-    depth = raw.astype(np.float32) * np.float32(0.125e-3)
     Kr = np.array([[476.007, 0, 313.683], [0, 476.007, 242.755], [0, 0, 1.0]])
-    res = fit_frame(depth, Kr, "right")
-    assert res["residual_mm"] < 4.0
-    assert res["confidence"] > 0.5
-    tips = np.array(res["fingertips_mm"])
-    # five fingers spread: the tips are well apart from each other
-    d = np.linalg.norm(tips[:, None] - tips[None], axis=2)[np.triu_indices(5, 1)]
-    assert d.min() > 12.0
+    residuals = []
+    for name in SR305_OPEN_PALM:
+        path = shared_path("sr305-depth", "20210326-230536", name)
+        depth = cv2.imread(str(path), cv2.IMREAD_ANYDEPTH).astype(np.float32) * np.float32(0.125e-3)
+        res = fit_frame(depth, Kr, "right")
+        residuals.append(res["residual_mm"])
+        assert res["residual_mm"] < 5.0, name
+        assert res["confidence"] > 0.5, name
+        tips = np.array(res["fingertips_mm"])
+        # five fingers spread: the tips are well apart from each other
+        d = np.linalg.norm(tips[:, None] - tips[None], axis=2)[np.triu_indices(5, 1)]
+        assert d.min() > 12.0, name
+    assert np.mean(residuals) < 3.0

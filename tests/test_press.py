@@ -202,15 +202,16 @@ def settle_vs_gentle_strike():
 
 def typist_like():
     s = Scene(34, seed=9)
-    # Hands as the virtual typist holds them: pads hovering 3.5-7 mm above the keys.
-    s.heights_mm[:] = s.rng.uniform(3.5, 7.0, (2, 5))
-    # The right index: up to a 10 mm lift, strike, hold, a double letter's 3 mm lift, strike again,
-    # hold, lift to 8 mm and back to its 5 mm hover.
-    s.move(RIGHT, INDEX, 0, [5.0, 5.0, 7.5, 10.0, 6.0, 0.3, 0.2, 0.2, 1.2, 3.0, 2.9, 0.8, 0.2, 0.2, 0.3,
-                             4.0, 8.0, 6.5, 5.0])
-    return s.document("typist_like", "The default thresholds on hands hovering as low as the virtual "
-                      "typist's (3.5-7 mm): a strike, and a double letter whose lift between the presses "
-                      "is only 3 mm, give two presses; the hovering fingers give none.",
+    # Hands as the virtual typist holds them: pads hovering 10-16 mm above the keys.
+    s.heights_mm[:] = s.rng.uniform(10.0, 16.0, (2, 5))
+    # The right index, as the fitter reports it (a pad on the desk reads 2-6 mm): a lift to
+    # 21 mm, strike, hold, a double letter's 12 mm lift, strike again, hold, back to hover.
+    s.move(RIGHT, INDEX, 0, [13.0, 13.0, 16.0, 21.0, 12.0, 5.0, 4.0, 4.5, 7.5, 12.0, 10.0, 5.5, 3.8, 4.2, 6.0,
+                             12.0, 16.0, 14.0, 13.0])
+    return s.document("typist_like", "The default thresholds on hands hovering as the virtual typist's "
+                      "(10-16 mm), with the tracker's few millimetres of height error: a strike, and a "
+                      "double letter whose lift between the presses is 12 mm, give two presses; the "
+                      "hovering fingers give none.",
                       [(5, "KEY_J", "down"), (9, "KEY_J", "up"), (11, "KEY_J", "down"), (15, "KEY_J", "up")],
                       config={})
 

@@ -64,7 +64,16 @@ def fit_sequence(seq, solver: str = "lm", *, max_frames: int | None = None, seed
     cfg = tracker_cfg or TrackerConfig(solver=solver)
     if cfg.solver != solver:
         raise ValueError(f"solver {solver!r} disagrees with tracker_cfg.solver {cfg.solver!r}")
-    pre = Preprocessor(PreprocessConfig())
+    pre_cfg = PreprocessConfig()
+    if seq.gt_plane is not None and seq.gt_layout2cam is not None and seq.layout:
+        # The file knows where the keyboard is, hence on which side of the image the left hand is.
+        from .layout import Layout
+        from .pipeline import left_hand_on_image_left
+        from .plane import KeyPlane
+
+        kp = KeyPlane.from_ground_truth(seq.gt_plane, seq.gt_layout2cam, Layout.load(seq.layout))
+        pre_cfg = PreprocessConfig(left_is_image_left=left_hand_on_image_left(kp, np.asarray(seq.K, float)))
+    pre = Preprocessor(pre_cfg)
     tracker = Tracker(cfg, seed=seed)
     background = seq.background_m()
     K = np.asarray(seq.K, dtype=float)

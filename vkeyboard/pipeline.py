@@ -11,7 +11,7 @@ fingertips of both hands once they have rested, tracked with confidence, for `pl
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -50,6 +50,21 @@ class PipelineOutput:
     states: list = field(default_factory=list)
 
 
+def left_hand_on_image_left(keyplane: KeyPlane, K: np.ndarray) -> bool:
+    """Whether the typist's left hand appears on the image's left.
+
+    The layout's x axis runs from the typist's left to right; if it points left in the image
+    (a camera on the monitor, facing the typist) the hands are mirrored in the image.
+    """
+    layout2cam = keyplane.layout2cam
+    w, h = keyplane.layout.size_m
+    a = layout2cam @ np.array([0.0, h / 2, 0.0, 1.0])
+    b = layout2cam @ np.array([w, h / 2, 0.0, 1.0])
+    ua = K[0, 0] * a[0] / a[2] + K[0, 2]
+    ub = K[0, 0] * b[0] / b[2] + K[0, 2]
+    return bool(ub > ua)
+
+
 class Pipeline:
     def __init__(self, layout, K: np.ndarray, background: np.ndarray | None = None,
                  keyplane: KeyPlane | None = None, tracker_cfg: TrackerConfig | None = None,
@@ -65,6 +80,9 @@ class Pipeline:
         self.seed = seed
         self.keyplane = keyplane
         self._given_keyplane = keyplane is not None
+        if keyplane is not None and preprocess_cfg is None:
+            self.preprocess_cfg = replace(self.preprocess_cfg,
+                                          left_is_image_left=left_hand_on_image_left(keyplane, self.K))
         self._plane = None
         if keyplane is None and self.background is not None:
             self._plane = plane_from_depth(self.background, self.K, rng=np.random.default_rng(seed))

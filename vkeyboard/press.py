@@ -80,12 +80,12 @@ class PressConfig:
 
     down_height_m: touch-down when the fingertip is below this height above the desk.
     up_height_m: lift-off above this height (the gap to down_height_m is the hysteresis).
-        Both are set by how low fingers hover: the virtual typist (vkeyboard.simulate) hovers its
-        pads 4-7 mm above the keys, never below 3.5 mm, lifts 8-13 mm to strike, and lifts only
-        about 3-4.5 mm between two presses of one finger (double letters). So 1.5 mm / 2.5 mm: a
-        pad on the desk (within 1 mm) is down, a hovering one is up, and a double letter's lift
-        releases the key. This leaves little room for tracking noise (below about 0.5 mm); for
-        hands that hover 10-20 mm, 4 mm / 8 mm are the robust choice.
+        Both are set by how low fingers hover and by the tracker's height error. The virtual
+        typist hovers its pads 10-16 mm above the keys and lifts 16-26 mm to strike (at least
+        12 mm between two strikes of one finger). The fitter cannot see the last few millimetres
+        above the desk (background subtraction cuts them away), and a pad on the desk is tracked
+        2-6 mm high. So 6.5 mm / 8.5 mm: a pad on the desk is down, a hovering one stays up, a
+        double letter's lift releases the key.
     min_down_velocity_mps: a strike comes down from above up_height_m at least this fast on
         average (m/s, from a frame within velocity_window_s before touch-down to the touch-down
         frame). Strikes arrive at 0.2-0.5 m/s and cross the hysteresis band within a frame or two;
@@ -104,9 +104,8 @@ class PressConfig:
         puts at most a striking finger, a held shift and a rollover neighbour down at once).
     rest_near_height_m: a touch-down while at least rest_fingers fingers of the hand (itself
         included) are below this height may be the hand coming down to rest: it waits. It must
-        stay below the hover height of typing fingers, or every press waits (3 mm, under the
-        typist's 3.5 mm floor; 12 mm for hands hovering 15 mm or higher, which then also covers
-        fingertips landing 6 mm apart in height).
+        stay below the hover height of typing fingers, or every press waits (8 mm, under the
+        typist's 10 mm hover).
     rest_window_s: the longest such a touch-down waits: it becomes a press as soon as the other
         fingers are no longer near, or after this time, and nothing if the hand comes to rest
         first (0.1 s: three frames at 30 fps, time for a hand lowered at 5 cm/s to land
@@ -118,15 +117,15 @@ class PressConfig:
         frame at 30 fps); it is released at the first frame after.
     """
 
-    down_height_m: float = 0.0015
-    up_height_m: float = 0.0025
+    down_height_m: float = 0.0065
+    up_height_m: float = 0.0085
     min_down_velocity_mps: float = 0.06
     velocity_window_s: float = 0.10
     min_dwell_s: float = 0.03
     debounce_s: float = 0.08
     min_confidence: float = 0.5
     rest_fingers: int = 4
-    rest_near_height_m: float = 0.003
+    rest_near_height_m: float = 0.008
     rest_window_s: float = 0.1
     max_height_jump_m: float = 0.03
     lost_grace_s: float = 0.05

@@ -38,6 +38,8 @@ class MotionSettings:
     thumb_hover_height_m: the same for the thumbs over the space bar.
     free_floor_m: a pad that is not striking (or resting) stays at least this high.
     lift_height_m: range of the height a finger lifts to on its way to a key.
+    min_relift_m: between two strikes of one finger in quick succession (a double letter) it lifts
+        at least this high (less time, less lift, but a key is felt as released).
     approach_s, approach_s_per_m, approach_max_s: the strike's duration from leaving the rest
         position to touching the key: base + per metre of travel, capped.
     return_s: from the key-up back to the hover position.
@@ -62,10 +64,13 @@ class MotionSettings:
     thumb_inward_u: and this far (key units) inwards of its index finger's home key.
     """
 
-    hover_height_m: tuple[float, float] = (0.004, 0.007)
-    thumb_hover_height_m: tuple[float, float] = (0.006, 0.009)
-    free_floor_m: float = 0.0035
-    lift_height_m: tuple[float, float] = (0.008, 0.013)
+    # Over a flat desk there is no key to rest a finger on: typists hover their pads about a
+    # centimetre above the keys and lift 1.5-2.5 cm for a stroke.
+    hover_height_m: tuple[float, float] = (0.010, 0.016)
+    thumb_hover_height_m: tuple[float, float] = (0.011, 0.017)
+    free_floor_m: float = 0.008
+    lift_height_m: tuple[float, float] = (0.016, 0.026)
+    min_relift_m: float = 0.012       # a finger striking twice in a row lifts at least this
     approach_s: float = 0.10
     approach_s_per_m: float = 1.5
     approach_max_s: float = 0.2
@@ -381,7 +386,7 @@ def plan_hand(side: str, home: HomePose, strokes: list[Stroke], times: np.ndarra
                 # Continue the chain: lift off the previous key and go straight to this one.
                 pst, pland = prev
                 g = st.down_t - pst.up_t
-                hg = h * min(1.0, g / 0.2)
+                hg = max(h * min(1.0, g / 0.2), s.min_relift_m)
                 chain = chains[-1]
                 chain.append((pst.up_t + 0.3 * g, pland + [0, 0, hg]))
                 mid = pland + 0.85 * (land - pland)
