@@ -117,7 +117,7 @@ class PreprocessConfig:
     border_max_pixels: int = 30
     min_hand_pixels: int = 800
     max_hands: int = 2
-    split_width_m: float = 0.22
+    split_width_m: float = 0.17
     track_gate_m: float = 0.15
     split_margin_m: float = 0.03
     left_is_image_left: bool = True
