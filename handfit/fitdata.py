@@ -29,6 +29,7 @@ class Silhouette:
     gv: np.ndarray
     u0: int
     v0: int
+    image_size: tuple[int, int] = (0, 0)     # (H, W); beyond the image nothing is known
 
     @classmethod
     def from_mask(cls, mask: np.ndarray, margin: int = 40, grow_px: int = 2) -> "Silhouette":
@@ -45,7 +46,8 @@ class Silhouette:
         win = (~mask[v0:v1, u0:u1]).astype(np.uint8)
         dist = cv2.distanceTransform(win, cv2.DIST_L2, 3)
         gv, gu = np.gradient(dist)
-        return cls(dist=dist, gu=gu.astype(np.float32), gv=gv.astype(np.float32), u0=u0, v0=v0)
+        return cls(dist=dist, gu=gu.astype(np.float32), gv=gv.astype(np.float32), u0=u0, v0=v0,
+                   image_size=(H, W))
 
     def lookup(self, uv: np.ndarray):
         """(n, 2) pixel coordinates -> distance (n,) and gradient (n, 2), pixels."""
@@ -64,6 +66,13 @@ class Silhouette:
             d[out] += np.hypot(du[out], dv[out])
             g[out, 0] = np.sign(u[out] - (w - 1) / 2) * (du[out] > 0)
             g[out, 1] = np.sign(v[out] - (h - 1) / 2) * (dv[out] > 0)
+        # Beyond the image's border the camera saw nothing either way (a wrist leaving the top
+        # of the picture): no silhouette there.
+        H, W = self.image_size
+        if H and W:
+            off = (uv[:, 0] < 0) | (uv[:, 0] > W - 1) | (uv[:, 1] < 0) | (uv[:, 1] > H - 1)
+            d[off] = 0.0
+            g[off] = 0.0
         return d, g
 
 
@@ -120,6 +129,21 @@ class HandData:
     silhouette: Silhouette | None = None
     background: Background | None = None
     boundary: np.ndarray | None = None      # (n,) bool: the point lies on the outline of the data
+    image_size: tuple[int, int] | None = None   # (H, W) of the depth image the points came from
+
+    def in_image(self, X: np.ndarray, K: np.ndarray, margin_px: float = 2.0) -> np.ndarray:
+        """(n, 3) camera-frame points -> (n,) bool: projecting inside the image (True if unknown).
+
+        A skin point that leaves the picture can have no measurement; pairing it with the
+        nearest measurement at the image's edge would drag the hand into the picture.
+        """
+        if self.image_size is None:
+            return np.ones(len(X), dtype=bool)
+        H, W = self.image_size
+        z = np.maximum(X[:, 2], 1e-3)
+        u = K[0, 0] * X[:, 0] / z + K[0, 2]
+        v = K[1, 1] * X[:, 1] / z + K[1, 2]
+        return (u >= margin_px) & (u <= W - 1 - margin_px) & (v >= margin_px) & (v <= H - 1 - margin_px)
 
     @classmethod
     def from_points(cls, points: np.ndarray, normals: np.ndarray | None = None) -> "HandData":
@@ -147,7 +171,7 @@ class HandData:
         if np.any(bad):
             normals[bad] = -points[bad] / np.linalg.norm(points[bad], axis=1, keepdims=True)
         return cls(points=np.asarray(points, float), normals=normals, tree=cKDTree(points), silhouette=silhouette,
-                   background=background, boundary=boundary)
+                   background=background, boundary=boundary, image_size=depth.shape)
 
 
 def depth_normals(pixels: np.ndarray, depth: np.ndarray, K: np.ndarray, step: int = 2) -> np.ndarray:

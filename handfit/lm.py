@@ -166,6 +166,7 @@ class LMSolver:
             vis = visible_vertices(V, N, K, min_facing=-0.05)
             if data.background is not None:     # a fingertip on the desk was cut away with it
                 vis = vis[data.background.observable(V[vis], K)]
+            vis = vis[data.in_image(V[vis], K)]
             if len(vis) < 20:
                 break
             facing = -np.einsum("ij,ij->i", N[vis], V[vis]) / np.linalg.norm(V[vis], axis=1)

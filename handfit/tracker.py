@@ -292,6 +292,23 @@ class Tracker:
         for t in self.tracks.values():
             t.reset()
 
+    def _assign_by_model(self, hands: dict) -> dict:
+        """Give each measurement to the hand whose last fitted skin is nearer.
+
+        Two hands that touch (thumbs together over the space bar) come out of preprocessing as
+        one region split by position, which hands a thumb to the wrong side; the fitted models
+        know better. points/pixels: {"left": ((n, 3), (n, 2)), "right": ...}.
+        """
+        P = np.concatenate([hands[h][0] for h in HANDS])
+        U = np.concatenate([hands[h][1] for h in HANDS])
+        dist = []
+        for h in HANDS:
+            t = self.tracks[h]
+            V = scaled(t.model.vertices(t.q), t.q, t.scale)
+            dist.append(cKDTree(V).query(P)[0])
+        to_right = dist[1] < dist[0]
+        return {"left": (P[~to_right], U[~to_right]), "right": (P[to_right], U[to_right])}
+
     def update(self, observation, background: np.ndarray | None = None,
                background_threshold_m: float = 0.007) -> list[HandState]:
         """observation: handfit.preprocess.Observation; background: (H, W) float32 metres, the
@@ -309,9 +326,12 @@ class Tracker:
         per_label = {h: None for h in HANDS}
         fg = observation.depth_filtered > 0
         sil = Silhouette.from_mask(fg) if fg.any() else None
-        for hand in observation.hands:
-            if len(hand.points) < self.cfg.min_points or hand.label not in per_label:
+        hands = {h.label: (h.points, h.pixels) for h in observation.hands if h.label in per_label}
+        if len(hands) == 2 and all(self.tracks[h].q is not None for h in HANDS):
+            hands = self._assign_by_model(hands)
+        for label, (points, pixels) in hands.items():
+            if len(points) < self.cfg.min_points:
                 continue
-            per_label[hand.label] = HandData.from_depth(hand.points, hand.pixels, observation.depth_filtered,
-                                                        observation.K, sil, bg)
+            per_label[label] = HandData.from_depth(points, pixels, observation.depth_filtered,
+                                                   observation.K, sil, bg)
         return [self.tracks[h].update(per_label[h], observation.K) for h in HANDS]
