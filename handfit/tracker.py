@@ -91,11 +91,12 @@ class HandTrack:
         # The natural typing posture each finger restarts from (see retry_finger).
         self._neutral = model.pose_from(**{f"{f}_{j}": v for f in ("index", "middle", "ring", "little")
                                          for j, v in (("mcp_flex", 0.35), ("pip_flex", 0.6), ("dip_flex", 0.4))},
-                                      thumb_tm_abd=0.3, thumb_mcp_flex=0.2, thumb_ip_flex=0.2)
+                                      thumb_tm_abd=0.1, thumb_tm_twist=-0.4, thumb_mcp_flex=0.5, thumb_ip_flex=0.2)
         self.reset()
 
     def reset(self) -> None:
         self._retry_turn = 0
+        self._K = None
         self.q: np.ndarray | None = None
         self.q_prev: np.ndarray | None = None
         self.scale = 1.0
@@ -106,6 +107,7 @@ class HandTrack:
     # -- one frame --------------------------------------------------------------------------
     def update(self, data: HandData | None, K: np.ndarray) -> HandState:
         st = HandState(label=self.label)
+        self._K = K
         t0 = time.perf_counter()
         if data is None:
             if self.q is not None:
@@ -217,20 +219,33 @@ class HandTrack:
         if self.cfg.typing_pose:
             finger_poses.append(m.pose_from(**{f"{f}_{j}": v for f in ("index", "middle", "ring", "little")
                                               for j, v in (("mcp_flex", 0.5), ("pip_flex", 0.7), ("dip_flex", 0.4))},
-                                           thumb_tm_abd=0.5))
-        out = []
+                                           thumb_tm_abd=0.1, thumb_tm_twist=-0.4, thumb_mcp_flex=0.5))
+        rotations = []
         for y in (long_axis, -long_axis):
             for z in (normal, -normal):         # back of the hand towards / away from the camera
-                R = np.stack([np.cross(y, z), y, z], axis=1)
-                for qf in finger_poses:
-                    T = np.eye(4)
-                    T[:3, :3] = R
-                    q = m.with_palm_transform(qf, T)
-                    # centre the visible skin on the points' centroid
-                    V = m.vertices(q)
-                    q[:3] += c - V.mean(axis=0)
-                    out.append(q)
+                rotations.append(np.stack([np.cross(y, z), y, z], axis=1))
+        out = []
+        for R in rotations:
+            for qf in finger_poses:
+                T = np.eye(4)
+                T[:3, :3] = R
+                q = m.with_palm_transform(qf, T)
+                out.append(self._centre_on(q, data, c))
         return out
+
+    def _centre_on(self, q: np.ndarray, data: HandData, centroid: np.ndarray) -> np.ndarray:
+        """Shift q so that the skin the camera can see (inside the image) is centred on the data.
+
+        The whole skin's centre would be wrong for a hand the image cuts off at the wrist.
+        """
+        m = self.model
+        for _ in range(2):
+            V = scaled(m.vertices(q), q, self.scale)
+            inside = data.in_image(V, self._K) if self._K is not None else np.ones(len(V), bool)
+            sel = V[inside] if inside.sum() > 50 else V
+            q = q.copy()
+            q[:3] += centroid - sel.mean(axis=0)
+        return q
 
     def chamfer(self, q: np.ndarray, scale: float, data: HandData, K: np.ndarray, seed: int | None = None) -> float:
         """Symmetric fitting error (metres): visible model -> data plus data -> visible model.

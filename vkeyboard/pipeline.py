@@ -93,6 +93,7 @@ class Pipeline:
         the keys its sink holds first."""
         self.pre = Preprocessor(self.preprocess_cfg)
         self.tracker = Tracker(self.tracker_cfg, seed=self.seed)
+
         self.detector = PressDetector(self.layout, self.press_cfg)
         self._still_since = None
         self._last_tips = None
