@@ -17,6 +17,8 @@ and returns one HandState per hand slot (left, right):
 """
 from __future__ import annotations
 
+import multiprocessing as mp
+import os
 import time
 from dataclasses import dataclass, field
 
@@ -48,9 +50,12 @@ class TrackerConfig:
     typing_pose: bool = True           # try a typing (curled) hypothesis at initialisation
     init_prior_weight: float = 3.0     # pull towards the hypothesis' fingers while initialising
     predict_gain: float = 0.7          # fraction of the last frame's motion carried forward
-    retry_every: int = 3               # every so many frames one finger is refitted from neutral
+    retry_every: int = 5               # every so many frames one finger is refitted from neutral
     retry_iterations: int = 4
     retry_gain_m: float = 0.0001       # keep the refit if the symmetric error drops this much
+    # Fit the right hand in a worker process while this one fits the left (a second core);
+    # 1 = both hands here. The worker starts when two hands are first in view.
+    workers: int = 2 if (os.cpu_count() or 1) >= 2 else 1
 
 
 @dataclass
@@ -300,12 +305,28 @@ class Tracker:
         if self.cfg.solver not in ("lm", "pmf"):
             raise ValueError(f"solver must be 'lm' or 'pmf', got {self.cfg.solver!r}")
         models = models or {h: HandModel.load(h) for h in HANDS}
-        rng = np.random.default_rng(seed)
-        self.tracks = {h: HandTrack(h, models[h], self.cfg, lm_cfg, pmf_cfg, rng) for h in HANDS}
+        self._lm_cfg, self._pmf_cfg, self._seed = lm_cfg, pmf_cfg, seed
+        self.tracks = {h: HandTrack(h, models[h], self.cfg, lm_cfg, pmf_cfg, np.random.default_rng([seed, k]))
+                       for k, h in enumerate(HANDS)}
+        self._remote: _RemoteTrack | None = None
 
     def reset(self) -> None:
         for t in self.tracks.values():
             t.reset()
+        if self._remote is not None:
+            self._remote.reset()
+
+    def close(self) -> None:
+        """Stop the worker process, if any (also done when the tracker is collected)."""
+        if self._remote is not None:
+            self._remote.close()
+            self._remote = None
+
+    def __del__(self) -> None:
+        try:
+            self.close()
+        except Exception:
+            pass
 
     def _assign_by_model(self, hands: dict) -> dict:
         """Give each measurement to the hand whose last fitted skin is nearer.
@@ -316,12 +337,20 @@ class Tracker:
         """
         P = np.concatenate([hands[h][0] for h in HANDS])
         U = np.concatenate([hands[h][1] for h in HANDS])
-        dist = []
+        to_right = np.concatenate([np.zeros(len(hands["left"][0]), bool), np.ones(len(hands["right"][0]), bool)])
+        skins = []
         for h in HANDS:
             t = self.tracks[h]
-            V = scaled(t.model.vertices(t.q), t.q, t.scale)
-            dist.append(cKDTree(V).query(P)[0])
-        to_right = dist[1] < dist[0]
+            skins.append(scaled(t.model.vertices(t.q), t.q, t.scale))
+        # Only points within reach of both skins (their boxes, grown by 2 cm) are in question.
+        margin = 0.02
+        inside = [np.all((P >= V.min(0) - margin) & (P <= V.max(0) + margin), axis=1) for V in skins]
+        to_right[inside[1] & ~inside[0]] = True
+        to_right[inside[0] & ~inside[1]] = False
+        both = np.flatnonzero(inside[0] & inside[1])
+        if len(both):
+            d = [cKDTree(V).query(P[both])[0] for V in skins]
+            to_right[both] = d[1] < d[0]
         return {"left": (P[~to_right], U[~to_right]), "right": (P[to_right], U[to_right])}
 
     def update(self, observation, background: np.ndarray | None = None,
@@ -344,9 +373,106 @@ class Tracker:
         hands = {h.label: (h.points, h.pixels) for h in observation.hands if h.label in per_label}
         if len(hands) == 2 and all(self.tracks[h].q is not None for h in HANDS):
             hands = self._assign_by_model(hands)
+        hands = {k: v for k, v in hands.items() if len(v[0]) >= self.cfg.min_points}
+        remote = self._remote
+        if remote is None and self.cfg.workers >= 2 and len(hands) == 2:
+            remote = self._remote = _RemoteTrack(self.tracks["right"], self.cfg, self._lm_cfg, self._pmf_cfg,
+                                                 [self._seed, 1])
+        if remote is not None:
+            # The right hand goes to the worker first, the left is fitted here meanwhile.
+            remote.submit(hands.get("right"), observation.depth_filtered, observation.K, background,
+                          background_threshold_m)
         for label, (points, pixels) in hands.items():
-            if len(points) < self.cfg.min_points:
+            if remote is not None and label == "right":
                 continue
             per_label[label] = HandData.from_depth(points, pixels, observation.depth_filtered,
                                                    observation.K, sil, bg)
-        return [self.tracks[h].update(per_label[h], observation.K) for h in HANDS]
+        left = self.tracks["left"].update(per_label["left"], observation.K)
+        right = remote.result() if remote is not None else self.tracks["right"].update(per_label["right"], observation.K)
+        return [left, right]
+
+
+def _track_worker(conn, label: str, side: str, shape: dict, cfg: TrackerConfig, lm_cfg, pmf_cfg, seed,
+                  state: dict) -> None:
+    """The worker process of _RemoteTrack: one HandTrack, driven over a pipe."""
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    from .anatomy import HandShape
+
+    track = HandTrack(label, HandModel.load(side, HandShape(**shape)), cfg, lm_cfg, pmf_cfg,
+                      np.random.default_rng(seed))
+    for k, v in state.items():            # continue where the in-process track left off
+        setattr(track, k, v)
+    bg_key, bg = None, None
+    while True:
+        try:
+            cmd, payload = conn.recv()
+        except (EOFError, OSError):
+            return
+        if cmd == "stop":
+            return
+        if cmd == "reset":
+            track.reset()
+            conn.send(None)
+            continue
+        hand, depth, K, background, threshold, key = payload
+        if key is None:
+            bg_key, bg = None, None
+        elif key != bg_key:
+            bg_key, bg = key, Background(np.asarray(background, np.float32), threshold)
+        data = None
+        if hand is not None:
+            fg = depth > 0
+            sil = Silhouette.from_mask(fg) if fg.any() else None
+            data = HandData.from_depth(hand[0], hand[1], depth, K, sil, bg)
+        try:
+            conn.send(("ok", track.update(data, K), (track.q, track.scale)))
+        except Exception as exc:          # reported to the caller, who decides
+            conn.send(("error", repr(exc), None))
+
+
+class _RemoteTrack:
+    """A HandTrack living in a worker process: the second core fits the second hand.
+
+    The local HandTrack object is kept in step (its q and scale) so that the tracker can still
+    split touching hands by the fitted skins.
+    """
+
+    def __init__(self, local: HandTrack, cfg: TrackerConfig, lm_cfg, pmf_cfg, seed):
+        ctx = mp.get_context("spawn")     # no fork: the daemon has threads
+        self.local = local
+        self.conn, child = ctx.Pipe()
+        state = {k: getattr(local, k) for k in ("q", "q_prev", "scale", "scale_frozen", "frames", "low", "_retry_turn")}
+        self.proc = ctx.Process(target=_track_worker, daemon=True, name=f"vkeyboard-{local.label}-hand",
+                                args=(child, local.label, local.model.side, local.model.shape.as_dict(), cfg,
+                                      lm_cfg, pmf_cfg, seed, state))
+        self.proc.start()
+        child.close()
+        self._bg_sent = None
+
+    def submit(self, hand, depth, K, background, threshold) -> None:
+        # The reference frame crosses the pipe only when it changes.
+        key = (id(background), threshold) if background is not None else None
+        payload_bg = background if key is not None and key != self._bg_sent else None
+        self._bg_sent = key
+        self.conn.send(("update", (hand, depth, K, payload_bg, threshold, key)))
+
+    def result(self) -> HandState:
+        status, st, qs = self.conn.recv()
+        if status != "ok":
+            raise RuntimeError(f"hand worker failed: {st}")
+        self.local.q, self.local.scale = qs
+        return st
+
+    def reset(self) -> None:
+        self.conn.send(("reset", None))
+        self.conn.recv()
+        self.local.reset()
+
+    def close(self) -> None:
+        try:
+            self.conn.send(("stop", None))
+        except (OSError, ValueError):
+            pass
+        self.proc.join(timeout=2.0)
+        if self.proc.is_alive():
+            self.proc.terminate()
