@@ -132,3 +132,16 @@ def test_udev_rules_cover_every_camera(capsys):
     assert all(line.startswith(("#", "SUBSYSTEM==")) for line in rules.splitlines())
     assert main(["devices", "--udev-rules"]) == 0
     assert capsys.readouterr().out == rules
+
+
+def test_the_shipped_udev_rules_cover_every_camera_in_the_table():
+    """systemd/60-vkeyboard.rules and the device table must not drift apart."""
+    from pathlib import Path
+
+    from vkeyboard.devices import UDEV_GROUP, load_camera_table
+
+    rules = (Path(__file__).resolve().parent.parent / "systemd" / "60-vkeyboard.rules").read_text()
+    for m in load_camera_table():
+        line = f'ATTR{{idVendor}}=="{m.vendor_id:04x}", ATTR{{idProduct}}=="{m.product_id:04x}"'
+        assert line in rules, f"{m.name} ({m.vendor_id:04x}:{m.product_id:04x}) missing from the udev rules"
+    assert f'GROUP="{UDEV_GROUP}"' in rules

@@ -16,7 +16,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("demo", help="the virtual typist types a sentence; the pipeline reads it back from depth",
                        description=__doc__.split("\n\n")[1])
     p.add_argument("--text", default=DEFAULT_TEXT, help=f"what the typist types (default: {DEFAULT_TEXT!r})")
-    p.add_argument("--camera", choices=["top", "front"], default="top")
+    p.add_argument("--camera", choices=["top", "front"], default="front",
+                   help="front: a sensor on the monitor looking down at the keyboard (default); top: overhead")
     p.add_argument("--wpm", type=float, default=60.0)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--noise", choices=["none", "default", "high"], default="default")
