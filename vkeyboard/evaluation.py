@@ -16,6 +16,7 @@ from typing import Callable
 import numpy as np
 
 from .events import KeyEvent
+from .frames import DepthFrame
 
 
 @dataclass(frozen=True)
@@ -111,44 +112,42 @@ def evaluate_sequence(seq, layout, *, from_gt: bool = False, tracker_cfg=None, p
         if seq.gt_fingertips is None or keyplane is None:
             raise ValueError(f"{seq.path}: --from-gt needs gt_fingertips, gt_plane and gt_layout2cam in the file")
         detector = PressDetector(layout, press_cfg)
-        for i in range(n):
+
+        def step(i: int):
+            """The detector alone, on the true fingertips (confident wherever they are known)."""
             t0 = time.perf_counter()
             tips = seq.gt_fingertips[i]
             touch = keyplane.touches(tips)
             conf = np.where(np.isfinite(tips).all(axis=(1, 2)), 1.0, 0.0)
             new = detector.update(float(seq.timestamps[i]), touch.height, touch.key_index, conf)
-            ms = 1000.0 * (time.perf_counter() - t0)
-            total_ms += ms
-            for e in new:
-                events.append(e)
-                ev_ms.append(ms)
-                if on_event:
-                    on_event(e)
-            if progress:
-                progress(i + 1, n)
-        last_t = float(seq.timestamps[n - 1]) if n else 0.0
-        for e in detector.release_all(last_t):
-            events.append(e)
-            ev_ms.append(0.0)
+            return new, 1000.0 * (time.perf_counter() - t0)
+
+        release = detector.release_all
     else:
         pipe = Pipeline(layout, seq.K, background=seq.background_m(), keyplane=keyplane,
                         tracker_cfg=tracker_cfg, press_cfg=press_cfg)
-        for i, frame in enumerate(seq.frames()):
-            if i >= n:
-                break
+
+        K = np.asarray(seq.K, dtype=float)
+
+        def step(i: int):
+            frame = DepthFrame(depth=seq.depth_m(i), K=K, timestamp=float(seq.timestamps[i]), index=i)
             out = pipe.process(frame)
-            total_ms += out.ms
-            for e in out.events:
-                events.append(e)
-                ev_ms.append(out.ms)
-                if on_event:
-                    on_event(e)
-            if progress:
-                progress(i + 1, n)
-        last_t = float(seq.timestamps[n - 1]) if n else 0.0
-        for e in pipe.release_all(last_t):
+            return out.events, out.ms
+
+        release = pipe.release_all
+    for i in range(n):
+        new, ms = step(i)
+        total_ms += ms
+        for e in new:
             events.append(e)
-            ev_ms.append(0.0)
+            ev_ms.append(ms)
+            if on_event:
+                on_event(e)
+        if progress:
+            progress(i + 1, n)
+    for e in release(float(seq.timestamps[n - 1]) if n else 0.0):
+        events.append(e)
+        ev_ms.append(0.0)
     gt_events = seq.gt_events
     if gt_events is not None and n < len(seq):
         t_end = float(seq.timestamps[n - 1])
