@@ -17,10 +17,11 @@ and returns one HandState per hand slot (left, right):
 """
 from __future__ import annotations
 
+import logging
 import multiprocessing as mp
 import os
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -32,6 +33,7 @@ from .model import HandModel
 from .pmf import PMFConfig, PMFSolver
 
 HANDS = ("left", "right")
+log = logging.getLogger("handfit.tracker")
 
 
 @dataclass(frozen=True)
@@ -380,16 +382,42 @@ class Tracker:
                                                  [self._seed, 1])
         if remote is not None:
             # The right hand goes to the worker first, the left is fitted here meanwhile.
-            remote.submit(hands.get("right"), observation.depth_filtered, observation.K, background,
-                          background_threshold_m)
+            try:
+                remote.submit(hands.get("right"), observation.depth_filtered, observation.K, background,
+                              background_threshold_m)
+            except (OSError, EOFError, ValueError) as exc:
+                remote = self._drop_worker(exc)
         for label, (points, pixels) in hands.items():
             if remote is not None and label == "right":
                 continue
             per_label[label] = HandData.from_depth(points, pixels, observation.depth_filtered,
                                                    observation.K, sil, bg)
         left = self.tracks["left"].update(per_label["left"], observation.K)
-        right = remote.result() if remote is not None else self.tracks["right"].update(per_label["right"], observation.K)
+        right = None
+        if remote is not None:
+            try:
+                right = remote.result()
+            except (OSError, EOFError, RuntimeError) as exc:
+                self._drop_worker(exc)
+        if right is None:
+            if "right" in hands and per_label["right"] is None:
+                points, pixels = hands["right"]
+                per_label["right"] = HandData.from_depth(points, pixels, observation.depth_filtered,
+                                                         observation.K, sil, bg)
+            right = self.tracks["right"].update(per_label["right"], observation.K)
         return [left, right]
+
+    def _drop_worker(self, exc: BaseException) -> None:
+        """The worker process failed: say so once and fit both hands here from now on."""
+        log.warning("the right-hand worker process failed (%s); fitting both hands in this process", exc)
+        if self._remote is not None:
+            try:
+                self._remote.proc.kill()
+            except Exception:
+                pass
+        self._remote = None
+        self.cfg = replace(self.cfg, workers=1)
+        return None
 
 
 def _track_worker(conn, label: str, side: str, shape: dict, cfg: TrackerConfig, lm_cfg, pmf_cfg, seed,

@@ -170,3 +170,21 @@ def test_the_second_hand_in_a_worker_process_gives_the_same_fit():
         tips[workers] = np.stack([s.fingertips for s in states])
         assert all(s.present for s in states)
     np.testing.assert_allclose(tips[1], tips[2], atol=1e-9)
+
+
+def test_a_failed_worker_process_falls_back_to_fitting_here(caplog):
+    from handfit.preprocess import Preprocessor
+    from handfit.tracker import Tracker, TrackerConfig
+    from vkeyboard.simulate import VirtualTypist
+
+    typist = VirtualTypist(text="fj", seed=1, camera="front")
+    bg = typist.background_raw.astype(np.float32) * np.float32(typist.settings.depth_unit_m)
+    pre = Preprocessor()
+    tracker = Tracker(TrackerConfig(workers=2))
+    tracker.update(pre.process(typist.depth_m(0), typist.K, bg), bg)
+    assert tracker._remote is not None
+    tracker._remote.proc.kill()                    # the worker dies (an OOM kill, a crash)
+    tracker._remote.proc.join()
+    states = tracker.update(pre.process(typist.depth_m(1), typist.K, bg), bg)
+    assert all(s.present for s in states)          # both hands still tracked
+    assert tracker._remote is None and "worker process failed" in caplog.text
