@@ -18,9 +18,12 @@ and returns one HandState per hand slot (left, right):
 from __future__ import annotations
 
 import logging
-import multiprocessing as mp
 import os
+import socket
+import subprocess
+import sys
 import time
+from multiprocessing.connection import Connection
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -51,12 +54,13 @@ class TrackerConfig:
     min_points: int = 300              # fewer measurements: no hand
     typing_pose: bool = True           # try a typing (curled) hypothesis at initialisation
     init_prior_weight: float = 3.0     # pull towards the hypothesis' fingers while initialising
+    warmup_frames: int = 15            # a new track's confidence ramps up over this many frames
     predict_gain: float = 0.7          # fraction of the last frame's motion carried forward
     retry_every: int = 5               # every so many frames one finger is refitted from neutral
     retry_iterations: int = 4
     retry_gain_m: float = 0.0001       # keep the refit if the symmetric error drops this much
     # Fit the right hand in a worker process while this one fits the left (a second core);
-    # 1 = both hands here. The worker starts when two hands are first in view.
+    # 1 = both hands here. The worker (a plain python process) starts when two hands are first seen.
     workers: int = 2 if (os.cpu_count() or 1) >= 2 else 1
 
 
@@ -136,6 +140,9 @@ class HandTrack:
                 q = self.retry_finger(data, q, K)
         cover = getattr(self, "_coverage", None)
         conf = self._confidence_from(*cover) if cover is not None else self.confidence(q, data, K)
+        # A new track earns its confidence: its fingers settle over the first frames (refits from
+        # the neutral posture snap them into place), and nothing should be typed meanwhile.
+        conf *= min(1.0, (self.frames + 1) / max(self.cfg.warmup_frames, 1))
         self.q_prev, self.q = self.q, q
         self.frames += 1
         if self.frames >= self.cfg.scale_frames:
@@ -413,6 +420,7 @@ class Tracker:
         if self._remote is not None:
             try:
                 self._remote.proc.kill()
+                self._remote.proc.wait(timeout=2.0)
             except Exception:
                 pass
         self._remote = None
@@ -420,10 +428,16 @@ class Tracker:
         return None
 
 
+def _worker_main(fd: int) -> None:
+    """Entry point of the worker process: on the socket it was given, the track's set-up, then work."""
+    conn = Connection(fd)
+    label, side, shape, cfg, lm_cfg, pmf_cfg, seed, state = conn.recv()
+    _track_worker(conn, label, side, shape, cfg, lm_cfg, pmf_cfg, seed, state)
+
+
 def _track_worker(conn, label: str, side: str, shape: dict, cfg: TrackerConfig, lm_cfg, pmf_cfg, seed,
                   state: dict) -> None:
-    """The worker process of _RemoteTrack: one HandTrack, driven over a pipe."""
-    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    """The worker's loop: one HandTrack, driven over the connection."""
     from .anatomy import HandShape
 
     track = HandTrack(label, HandModel.load(side, HandShape(**shape)), cfg, lm_cfg, pmf_cfg,
@@ -466,15 +480,19 @@ class _RemoteTrack:
     """
 
     def __init__(self, local: HandTrack, cfg: TrackerConfig, lm_cfg, pmf_cfg, seed):
-        ctx = mp.get_context("spawn")     # no fork: the daemon has threads
+        # A plain `python -c` child that imports handfit only: multiprocessing's spawn would
+        # re-import the caller's main module (running a user's script a second time), and fork
+        # is unsafe in the daemon, which has threads.
         self.local = local
-        self.conn, child = ctx.Pipe()
-        state = {k: getattr(local, k) for k in ("q", "q_prev", "scale", "scale_frozen", "frames", "low", "_retry_turn")}
-        self.proc = ctx.Process(target=_track_worker, daemon=True, name=f"vkeyboard-{local.label}-hand",
-                                args=(child, local.label, local.model.side, local.model.shape.as_dict(), cfg,
-                                      lm_cfg, pmf_cfg, seed, state))
-        self.proc.start()
+        parent, child = socket.socketpair()
+        code = "import sys; from handfit.tracker import _worker_main; _worker_main(int(sys.argv[1]))"
+        env = dict(os.environ, OPENBLAS_NUM_THREADS=os.environ.get("OPENBLAS_NUM_THREADS", "1"))
+        self.proc = subprocess.Popen([sys.executable, "-c", code, str(child.fileno())], env=env,
+                                     stdin=subprocess.DEVNULL, pass_fds=[child.fileno()])
         child.close()
+        self.conn = Connection(parent.detach())
+        state = {k: getattr(local, k) for k in ("q", "q_prev", "scale", "scale_frozen", "frames", "low", "_retry_turn")}
+        self.conn.send((local.label, local.model.side, local.model.shape.as_dict(), cfg, lm_cfg, pmf_cfg, seed, state))
         self._bg_sent = None
 
     def submit(self, hand, depth, K, background, threshold) -> None:
@@ -501,6 +519,7 @@ class _RemoteTrack:
             self.conn.send(("stop", None))
         except (OSError, ValueError):
             pass
-        self.proc.join(timeout=2.0)
-        if self.proc.is_alive():
-            self.proc.terminate()
+        try:
+            self.proc.wait(timeout=2.0)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()

@@ -184,7 +184,7 @@ def test_a_failed_worker_process_falls_back_to_fitting_here(caplog):
     tracker.update(pre.process(typist.depth_m(0), typist.K, bg), bg)
     assert tracker._remote is not None
     tracker._remote.proc.kill()                    # the worker dies (an OOM kill, a crash)
-    tracker._remote.proc.join()
+    tracker._remote.proc.wait()
     states = tracker.update(pre.process(typist.depth_m(1), typist.K, bg), bg)
     assert all(s.present for s in states)          # both hands still tracked
     assert tracker._remote is None and "worker process failed" in caplog.text
