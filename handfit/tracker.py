@@ -54,7 +54,6 @@ class TrackerConfig:
     min_points: int = 300              # fewer measurements: no hand
     typing_pose: bool = True           # try a typing (curled) hypothesis at initialisation
     init_prior_weight: float = 3.0     # pull towards the hypothesis' fingers while initialising
-    warmup_frames: int = 15            # a new track's confidence ramps up over this many frames
     predict_gain: float = 0.7          # fraction of the last frame's motion carried forward
     retry_every: int = 5               # every so many frames one finger is refitted from neutral
     retry_iterations: int = 4
@@ -85,6 +84,7 @@ class HandState:
     iterations: int = 0
     lost: bool = False
     initialised: bool = False
+    age: int = 0                     # frames this track has been followed
     ms: float = 0.0
 
 
@@ -140,9 +140,7 @@ class HandTrack:
                 q = self.retry_finger(data, q, K)
         cover = getattr(self, "_coverage", None)
         conf = self._confidence_from(*cover) if cover is not None else self.confidence(q, data, K)
-        # A new track earns its confidence: its fingers settle over the first frames (refits from
-        # the neutral posture snap them into place), and nothing should be typed meanwhile.
-        conf *= min(1.0, (self.frames + 1) / max(self.cfg.warmup_frames, 1))
+
         self.q_prev, self.q = self.q, q
         self.frames += 1
         if self.frames >= self.cfg.scale_frames:
@@ -153,6 +151,7 @@ class HandTrack:
         st.scale = self.scale
         st.fingertips = scaled(self.model.fingertips(q), q, self.scale)
         st.confidence = conf
+        st.age = self.frames
         st.residual_m = self._residual
         st.iterations = it
         if self.low >= self.cfg.lost_frames:

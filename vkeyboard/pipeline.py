@@ -97,6 +97,7 @@ class Pipeline:
         self.detector = PressDetector(self.layout, self.press_cfg)
         self._still_since = None
         self._last_tips = None
+        self._track_start: list[float | None] = [None, None]
 
     @property
     def placed(self) -> bool:
@@ -110,7 +111,15 @@ class Pipeline:
         obs = self.pre.process(frame.depth, frame.K, self.background)
         states = self.tracker.update(obs, self.background)
         tips = np.stack([s.fingertips for s in states])                        # (2, 5, 3)
-        conf = np.array([s.confidence if s.present else 0.0 for s in states])
+        # A new track earns the right to type: its fingers settle over its first frames (the
+        # tracker's refits snap them into place), and nothing should be typed meanwhile.
+        for k, s in enumerate(states):
+            if s.initialised or not s.present:
+                self._track_start[k] = frame.timestamp if s.present else None
+        warm = self.press_cfg.warmup_s
+        conf = np.array([s.confidence * (min(1.0, (frame.timestamp - self._track_start[k]) / warm) if warm > 0 else 1.0)
+                         if s.present and self._track_start[k] is not None else 0.0
+                         for k, s in enumerate(states)])
         lost = any(s.lost for s in states)
         if self.keyplane is None:
             self._try_placement(frame.timestamp, tips, conf)

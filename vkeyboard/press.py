@@ -113,6 +113,9 @@ class PressConfig:
     max_height_jump_m: a height change larger than this between two consecutive tracked frames is
         a tracking glitch, ignored (30 mm in one frame is 0.9 m/s, faster than fingers move
         vertically while typing).
+    warmup_s: a hand that has just come into view (or been found again) types nothing for this
+        long, its confidence ramping up (applied by the pipeline, which sees the tracks start):
+        the fitter's fingers settle over a new track's first frames.
     lost_grace_s: a held key survives its fingertip being untracked this long (0.05 s: one missed
         frame at 30 fps); it is released at the first frame after.
     """
@@ -129,6 +132,7 @@ class PressConfig:
     rest_window_s: float = 0.1
     max_height_jump_m: float = 0.03
     lost_grace_s: float = 0.05
+    warmup_s: float = 0.5
 
     def __post_init__(self):
         for f in fields(self):
@@ -141,7 +145,7 @@ class PressConfig:
                 raise ValueError(f"{f.name} must be a finite number, got {value!r}")
             if value < 0 or (value == 0 and f.name not in ("min_dwell_s", "debounce_s", "min_confidence",
                                                             "min_down_velocity_mps", "lost_grace_s",
-                                                            "rest_window_s")):
+                                                            "rest_window_s", "warmup_s")):
                 raise ValueError(f"{f.name} must be > 0, got {value!r}")
         if self.up_height_m <= self.down_height_m:
             raise ValueError(f"up_height_m ({self.up_height_m}) must exceed down_height_m ({self.down_height_m}): "
