@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import datetime as dt
 import sys
+
 from pathlib import Path
 from typing import Callable, Iterator
 
@@ -19,6 +20,7 @@ import numpy as np
 
 from .. import __version__
 from ..errors import UserError
+from ..progress import progress_bar
 from ..frames import DepthFrame
 from ..sequence import Sequence, write_sequence
 from ..sources import open_source
@@ -27,7 +29,6 @@ from ..sources.errors import SourceError
 
 # Used when a source does not say its native unit: 0.1 mm covers 0-6.5 m in uint16.
 FALLBACK_DEPTH_UNIT_M = 1e-4
-_BAR_WIDTH = 30
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -141,19 +142,6 @@ def _say(text: str) -> None:
 
 
 def _bar(label: str) -> Callable[[float], None]:
-    """A progress bar on stderr when it is a terminal (a log file gets nothing)."""
-    if not sys.stderr.isatty():
-        return lambda fraction: None
-    last: list = [None]
-
-    def show(fraction: float) -> None:
-        filled = int(round(fraction * _BAR_WIDTH))
-        state = (filled, fraction >= 1.0)
-        if state == last[0]:
-            return
-        last[0] = state
-        end = "\n" if fraction >= 1.0 else ""
-        print(f"\r{label:>10} [{'#' * filled}{'.' * (_BAR_WIDTH - filled)}] {fraction * 100:3.0f}%",
-              end=end, file=sys.stderr, flush=True)
-
-    return show
+    """A progress bar on stderr taking the fraction done (see vkeyboard.progress)."""
+    bar = progress_bar(label)
+    return lambda fraction: bar(int(round(100 * fraction)), 100)

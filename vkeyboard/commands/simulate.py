@@ -12,12 +12,13 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+
 from pathlib import Path
 
 from ..errors import UserError
+from ..progress import progress_bar
 from ..sequence import write_sequence
 
-_BAR_WIDTH = 30
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -67,7 +68,7 @@ def run(args: argparse.Namespace) -> int:
     typist = VirtualTypist(text=args.text, seed=args.seed, camera=args.camera, wpm=args.wpm,
                            noise=args.noise, layout=args.layout, skin=args.skin, idle_s=args.idle,
                            size=size)
-    write_sequence(out, typist.to_sequence(progress=_bar("rendering")))
+    write_sequence(out, typist.to_sequence(progress=progress_bar("rendering")))
     n = typist.n_frames
     print(f"wrote {out}: {n} frames, {n / typist.fps:.1f} s, {len(typist.events)} key presses "
           f"({time.monotonic() - started:.1f} s)", file=sys.stderr)
@@ -82,19 +83,3 @@ def _parse_size(text: str) -> tuple[int, int]:
     if not (8 <= h <= 4096 and 8 <= w <= 4096):
         raise ValueError(f"--size must be between 8x8 and 4096x4096 pixels, got {text!r}")
     return h, w
-
-
-def _bar(label: str):
-    """A progress bar on stderr: callable(done, total)."""
-    shown = [-1]
-
-    def update(done: int, total: int) -> None:
-        filled = int(_BAR_WIDTH * done / max(total, 1))
-        percent = int(100 * done / max(total, 1))
-        if percent == shown[0] and done < total:
-            return                     # redraw only when the figure changes
-        shown[0] = percent
-        end = "\n" if done >= total else ""
-        sys.stderr.write(f"\r{label} [{'#' * filled}{'.' * (_BAR_WIDTH - filled)}] {done}/{total}{end}")
-        sys.stderr.flush()
-    return update
