@@ -241,7 +241,7 @@ class PressDetector:
         self._last_t = t
         cfg = self.cfg
         ups: list[tuple[str, int, int]] = []
-        downs: list[tuple[str, int, int]] = []
+        downs: list[tuple[str, int, int, float]] = []   # code, hand, finger, crossing time
 
         # 1. Key-ups held back by the minimum dwell that are now due.
         for hand in range(N_HANDS):
@@ -413,7 +413,21 @@ class PressDetector:
         finger.phase = Phase.DOWN
         finger.code, finger.pending_code = finger.pending_code, None
         finger.down_t = t
-        downs.append((finger.code, hand, f))
+        downs.append((finger.code, hand, f, self._crossing_time(finger, t)))
+
+    def _crossing_time(self, finger: _Finger, t: float) -> float:
+        """When, between its last two samples, the fingertip crossed the down threshold (linear).
+
+        Two keys struck within one frame (fast typing, 33 ms a frame) go out in the order the
+        fingers really came down, not in hand and finger order.
+        """
+        if len(finger.history) < 2:
+            return t
+        (t0, h0, _), (t1, h1, _) = finger.history[-2], finger.history[-1]
+        if not h0 > h1:
+            return t
+        frac = (h0 - self.cfg.down_height_m) / (h0 - h1)
+        return t0 + min(max(frac, 0.0), 1.0) * (t1 - t0)
 
     def _release(self, finger: _Finger, hand: int, f: int, t: float, ups: list) -> None:
         """Let go of the finger's key now, or when its minimum dwell is over."""
@@ -436,7 +450,7 @@ class PressDetector:
                 events.append(KeyEvent(code, False, t))
             else:
                 self._held[code] = count
-        for code, _, _ in sorted(downs, key=lambda d: (d[0] not in MODIFIER_CODES, d[1], d[2])):
+        for code, _, _, _ in sorted(downs, key=lambda d: (d[0] not in MODIFIER_CODES, d[3], d[1], d[2])):
             count = self._held.get(code, 0)
             self._held[code] = count + 1
             if count == 0:
