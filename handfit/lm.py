@@ -284,7 +284,7 @@ class LMSolver:
         m = self.model
         idx = rng.choice(len(V), min(c.silhouette_samples, len(V)), replace=False)
         idx = np.union1d(idx, m.fingertip_index)
-        rows, res = self._outside_terms(data, V[idx], K, want_rows=True)
+        rows, _ = self._outside_terms(data, V[idx], K)
         if rows is None:
             return None, None, None
         keep, dirs, r = rows
@@ -298,7 +298,7 @@ class LMSolver:
         w = np.sqrt(_huber(r, c.huber_m / c.sigma_m) * c.silhouette_weight)
         return A * w[:, None], r * w, idx
 
-    def _outside_terms(self, data, X, K, want_rows=False):
+    def _outside_terms(self, data, X, K):
         """Residuals (metres) of the silhouette and desk terms for points X (n, 3).
 
         Returns ((keep (k,) indices into X, dirs (k, 3) dr/dx, r (k,)), cost) or (None, 0.0).

@@ -79,7 +79,6 @@ class Pipeline:
         self.placement_cfg = placement_cfg or PlacementConfig()
         self.seed = seed
         self.keyplane = keyplane
-        self._given_keyplane = keyplane is not None
         if keyplane is not None and preprocess_cfg is None:
             self.preprocess_cfg = replace(self.preprocess_cfg,
                                           left_is_image_left=left_hand_on_image_left(keyplane, self.K))
