@@ -16,6 +16,13 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 
+def pixels_of(X: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """(n, 3) camera-frame points -> (n, 2) pixel coordinates (u, v); depths clamped to >= 1 mm
+    so points at or behind the camera cannot divide by zero."""
+    z = np.maximum(X[:, 2], 1e-3)
+    return np.stack([K[0, 0] * X[:, 0] / z + K[0, 2], K[1, 1] * X[:, 1] / z + K[1, 2]], axis=1)
+
+
 @dataclass
 class Silhouette:
     """Where the image shows a hand: the distance (pixels) from each pixel to the nearest hand pixel.
@@ -112,9 +119,7 @@ class Background:
 
     def observable(self, X: np.ndarray, K: np.ndarray) -> np.ndarray:
         """(n, 3) camera-frame points -> (n,) bool: far enough in front of the background."""
-        z = np.maximum(X[:, 2], 1e-3)
-        uv = np.stack([K[0, 0] * X[:, 0] / z + K[0, 2], K[1, 1] * X[:, 1] / z + K[1, 2]], axis=1)
-        bg = self.at(uv)
+        bg = self.at(pixels_of(X, K))
         return (bg <= 0) | (X[:, 2] < bg - self.threshold_m)
 
 
@@ -140,9 +145,7 @@ class HandData:
         if self.image_size is None:
             return np.ones(len(X), dtype=bool)
         H, W = self.image_size
-        z = np.maximum(X[:, 2], 1e-3)
-        u = K[0, 0] * X[:, 0] / z + K[0, 2]
-        v = K[1, 1] * X[:, 1] / z + K[1, 2]
+        u, v = pixels_of(X, K).T
         return (u >= margin_px) & (u <= W - 1 - margin_px) & (v >= margin_px) & (v <= H - 1 - margin_px)
 
     @classmethod

@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .fitdata import HandData, visible_vertices
+from .fitdata import HandData, pixels_of, visible_vertices
 from .mesh import vertex_normals
 from .model import HandModel
 
@@ -306,7 +306,7 @@ class LMSolver:
         c = self.cfg
         z = np.maximum(X[:, 2], 1e-3)
         fx, fy = K[0, 0], K[1, 1]
-        uv = np.stack([fx * X[:, 0] / z + K[0, 2], fy * X[:, 1] / z + K[1, 2]], axis=1)
+        uv = pixels_of(X, K)
         keeps, dirs, rs = [], [], []
         bg = data.background
         bgz = bg.at(uv) if bg is not None else np.zeros(len(X))
