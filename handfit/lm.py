@@ -25,7 +25,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from .fitdata import HandData, pixels_of, visible_vertices
-from .mesh import vertex_normals
+from .mesh import distance_to_triangles, incident_faces, nearest_incident_face, vertex_normals
 from .model import HandModel
 
 # Neighbouring fingers: their PIP, DIP and tip centres must stay a finger's width apart.
@@ -75,13 +75,18 @@ class LMConfig:
     scale_sigma: float = 0.08
     scale_fit_below_m: float = 0.004    # estimate the scale only while the fit is this good
     scale_range: tuple[float, float] = (0.8, 1.25)
+    # A fingertip counts as seen when this fraction of its last phalanx's vertices is visible with
+    # a measurement within inlier_m (about a third of them face the camera at best).
+    observed_fraction: float = 0.12
 
 
 @dataclass
 class FitResult:
     """q: (30,) pose; scale: overall scale factor; residual_m: eq. 11 over the visible vertices;
     iterations: steps taken; history: residual_m before each step and after the last;
-    m2d_inliers / d2m_inliers: fractions of pairs within LMConfig.inlier_m."""
+    m2d_inliers / d2m_inliers: fractions of pairs within LMConfig.inlier_m;
+    finger_observed: (5,) thumb..little, 0..1: how much of each finger's last phalanx the camera
+        sees with a measurement on it (LMConfig.observed_fraction of its vertices counts as 1)."""
 
     q: np.ndarray
     scale: float
@@ -91,6 +96,7 @@ class FitResult:
     m2d_inliers: float = 0.0
     d2m_inliers: float = 0.0
     accepted: int = 0
+    finger_observed: np.ndarray = field(default_factory=lambda: np.ones(5))
 
 
 def scaled(V: np.ndarray, q: np.ndarray, s: float) -> np.ndarray:
@@ -125,6 +131,13 @@ class LMSolver:
         fingers = ("index", "middle", "ring", "little")
         self._dip = np.array([names.index(f"{f}_dip_flex") for f in fingers])
         self._pip = np.array([names.index(f"{f}_pip_flex") for f in fingers])
+        self._incident = incident_faces(len(model.rest_vertices), model.faces)
+        # Each finger's last phalanx: the vertices whose strongest bone it is.
+        dominant = model.bone_index[np.arange(len(model.bone_index)), model.bone_weight.argmax(axis=1)]
+        self._tip_group = np.full(len(dominant), -1)
+        for f, finger in enumerate(model.fingers):
+            self._tip_group[dominant == model.bone_names.index(f"{finger}_distal")] = f
+        self._tip_group_size = np.bincount(self._tip_group[self._tip_group >= 0], minlength=5)
 
     def solve(self, data: HandData, q0: np.ndarray, K: np.ndarray, rng: np.random.Generator, *,
               q_prev: np.ndarray | None = None, scale: float = 1.0, estimate_scale: bool = False,
@@ -146,6 +159,7 @@ class LMSolver:
         history: list[float] = []
         n_iter = c.iterations if iterations is None else iterations
         stats = (0.0, 0.0)
+        observed = np.zeros(5)
         accepted = 0
         steps = 0
 
@@ -188,6 +202,8 @@ class LMSolver:
             if c.normal_agreement > -1.0:
                 ok2 &= np.einsum("ij,ij->i", N[vis[k2]], data.normals[ds]) > c.normal_agreement
             stats = (float(np.mean(d1 < c.inlier_m)), float(np.mean(d2 < c.inlier_m)))
+            if it == n_iter or (it == n_iter - 1 and not final_pairs):
+                observed = self._finger_observed(data, V, vis)
             if it == n_iter:
                 break
             steps += 1
@@ -218,13 +234,28 @@ class LMSolver:
             # pulled out to the edge of the data, while the silhouette keeps pushing it in.
             # Normals from the model, not the data: depth noise makes data normals unreliable.
             nrm = N[idx]
+            # A measurement lies on the surface between vertices: measured against its vertex's
+            # tangent plane it would always look a little inside a convex surface (a finger's
+            # sagitta between two vertices, ~0.2 mm), which shrinks the fitted hand by a few
+            # per cent. Against the plane of the facet it lies on there is no such bias.
+            # "Far" is far from the surface, not from the vertex: a measurement in the middle of
+            # a large facet (the back of the hand) lies several millimetres from every vertex.
+            n1 = int(ok1.sum())
+            d_surf = d2[ok2]
+            if len(pd):
+                face = nearest_incident_face(data.points[pd], idx[n1:], V, m.faces, self._incident)
+                a, b, cc = (V[m.faces[face, i]] for i in range(3))
+                fn = np.cross(b - a, cc - a)
+                nrm = nrm.copy()
+                nrm[n1:] = fn / np.maximum(np.linalg.norm(fn, axis=1, keepdims=True), 1e-12)
+                d_surf = distance_to_triangles(data.points[pd], a, b, cc)
+            d2m_tw = np.where(d_surf < c.d2m_plane_max_m, c.d2m_tangent_weight, 1.0)
+            tw = np.sqrt(np.concatenate([np.full(n1, c.tangent_weight), d2m_tw]))
             # Data->model pairs are point-to-plane only: a measurement's nearest vertex is a few
             # millimetres off along the surface by the mesh's sampling alone, and near the outline
             # always inwards, which would shrink the hand.
             # But a measurement far from every visible vertex (a fingertip the model has curled
             # out of sight) must pull along the surface too, or nothing brings the finger back.
-            d2m_tw = np.where(d2[ok2] < c.d2m_plane_max_m, c.d2m_tangent_weight, 1.0)
-            tw = np.sqrt(np.concatenate([np.full(ok1.sum(), c.tangent_weight), d2m_tw]))
             M = tw[:, None, None] * np.eye(3) + (1.0 - tw)[:, None, None] * nrm[:, :, None] * nrm[:, None, :]
             A = (M @ J).reshape(-1, n_par) / c.sigma_m                                  # (3p, n_par)
             e = np.einsum("nij,nj->ni", M, V[idx] - target) / c.sigma_m                 # (p, 3)
@@ -266,7 +297,20 @@ class LMSolver:
                 mu *= 5.0
         residual = history[-1] if history else float("inf")
         return FitResult(q=q, scale=s, residual_m=residual, iterations=steps,
-                         history=history, m2d_inliers=stats[0], d2m_inliers=stats[1], accepted=accepted)
+                         history=history, m2d_inliers=stats[0], d2m_inliers=stats[1], accepted=accepted,
+                         finger_observed=observed)
+
+    def _finger_observed(self, data: HandData, V: np.ndarray, vis: np.ndarray) -> np.ndarray:
+        """(5,) 0..1 per finger: its last phalanx's visible vertices with a measurement near
+        them, over LMConfig.observed_fraction of its vertices. A fingertip hidden behind the
+        hand, or fitted where the camera sees none, scores 0: its height is a guess."""
+        groups = self._tip_group[vis]
+        tips = vis[groups >= 0]
+        if not len(tips):
+            return np.zeros(5)
+        d, _ = data.tree.query(V[tips], distance_upper_bound=self.cfg.inlier_m)
+        seen = np.bincount(self._tip_group[tips][np.isfinite(d)], minlength=5)
+        return np.clip(seen / (self.cfg.observed_fraction * self._tip_group_size), 0.0, 1.0)
 
     def _silhouette_rows(self, data, q, s, V1, V, K, rng, n_par, it):
         """Silhouette and desk terms on a sample of skin points, seen or hidden.

@@ -73,6 +73,45 @@ def vertex_normals(vertices: np.ndarray, triangles: np.ndarray, incidence: sp.cs
     return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
 
 
+def incident_faces(n_vertices: int, triangles: np.ndarray) -> np.ndarray:
+    """(V, max degree) int: the faces around each vertex, padded with -1."""
+    order = np.argsort(triangles.reshape(-1), kind="stable")
+    owners = np.repeat(np.arange(len(triangles)), 3)[order]
+    counts = np.bincount(triangles.reshape(-1), minlength=n_vertices)
+    out = np.full((n_vertices, max(int(counts.max()), 1)), -1, dtype=np.int64)
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    slot = np.arange(len(order)) - np.repeat(starts, counts)
+    out[np.repeat(np.arange(n_vertices), counts), slot] = owners
+    return out
+
+
+def nearest_incident_face(points: np.ndarray, vertex: np.ndarray, vertices: np.ndarray,
+                          triangles: np.ndarray, incident: np.ndarray) -> np.ndarray:
+    """For points (n, 3) each paired with a mesh vertex (n,), the face around that vertex whose
+    centroid is nearest the point (n,) int: the facet the point lies on, for a point near a
+    flat-shaded surface."""
+    cand = incident[vertex]                                              # (n, deg)
+    cent = vertices[triangles[np.maximum(cand, 0)]].mean(axis=2)         # (n, deg, 3)
+    d = np.einsum("ndk,ndk->nd", cent - points[:, None], cent - points[:, None])
+    d[cand < 0] = np.inf
+    return cand[np.arange(len(cand)), np.argmin(d, axis=1)]
+
+
+def distance_to_triangles(points: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """Distance (n,) from points (n, 3) to triangles (a, b, c each (n, 3)), approximately: the
+    point's projection onto the triangle's plane with its barycentric coordinates clipped to the
+    triangle (exact inside it, a little long near a corner)."""
+    e1, e2, w = b - a, c - a, points - a
+    d11, d12, d22 = (np.einsum("ij,ij->i", x, y) for x, y in ((e1, e1), (e1, e2), (e2, e2)))
+    w1, w2 = np.einsum("ij,ij->i", w, e1), np.einsum("ij,ij->i", w, e2)
+    det = np.maximum(d11 * d22 - d12 * d12, 1e-30)
+    s = np.clip((d22 * w1 - d12 * w2) / det, 0.0, 1.0)
+    t = np.clip((d11 * w2 - d12 * w1) / det, 0.0, 1.0)
+    over = s + t > 1.0
+    s[over], t[over] = s[over] / (s[over] + t[over]), t[over] / (s[over] + t[over])
+    return np.linalg.norm(w - s[:, None] * e1 - t[:, None] * e2, axis=1)
+
+
 def catmull_clark(quads: np.ndarray, n_vertices: int) -> tuple[sp.csr_matrix, np.ndarray]:
     """One level of Catmull-Clark subdivision of a closed quad mesh, as a linear operator.
 

@@ -6,7 +6,8 @@ import pytest
 
 from handfit import HandModel, HandShape
 from handfit.kinematics import dh_matrices
-from handfit.mesh import is_closed_oriented, signed_volume
+from handfit.mesh import (distance_to_triangles, incident_faces, is_closed_oriented, nearest_incident_face,
+                          signed_volume)
 
 
 @pytest.fixture(scope="module")
@@ -210,3 +211,27 @@ def test_joint_jacobian_matches_differences(right):
             a = np.array([right.joints(q + dq)[n] for n in names])
             b = np.array([right.joints(q - dq)[n] for n in names])
             np.testing.assert_allclose(J[:, :, j], (a - b) / 2e-6, atol=1e-7)
+
+
+def test_incident_faces_and_the_facet_a_surface_point_lies_on(right):
+    inc = incident_faces(len(right.rest_vertices), right.faces)
+    # every face is listed at each of its three corners, and nothing else is
+    for v in (0, 100, 700):
+        listed = set(inc[v][inc[v] >= 0].tolist())
+        assert listed == set(np.flatnonzero((right.faces == v).any(axis=1)).tolist())
+    # points on random facets: their facet is found from a corner, and they lie on the surface
+    rng = np.random.default_rng(0)
+    V = right.vertices(right.rest_pose())
+    faces = rng.choice(len(right.faces), 200)
+    b = rng.dirichlet([4.0, 4.0, 4.0], 200)          # well inside their triangles
+    tri = V[right.faces[faces]]
+    P = np.einsum("nk,nkj->nj", b, tri)
+    corner = right.faces[faces, np.argmax(b, axis=1)]
+    found = nearest_incident_face(P, corner, V, right.faces, inc)
+    assert np.mean(found == faces) > 0.9
+    assert np.allclose(distance_to_triangles(P, *tri.transpose(1, 0, 2)), 0.0, atol=1e-12)
+    # off the surface: the distance along the normal inside, to the nearest edge or corner outside
+    a, bb, c = np.array([[0.0, 0, 0]]), np.array([[1.0, 0, 0]]), np.array([[0.0, 1, 0]])
+    assert distance_to_triangles(np.array([[0.2, 0.2, 0.5]]), a, bb, c) == pytest.approx([0.5])
+    assert distance_to_triangles(np.array([[2.0, 0.0, 0.0]]), a, bb, c) == pytest.approx([1.0])
+    assert distance_to_triangles(np.array([[-1.0, -1.0, 0.0]]), a, bb, c) == pytest.approx([np.sqrt(2)])
