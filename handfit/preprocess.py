@@ -47,7 +47,19 @@ class PreprocessConfig:
 
     z_min_m, z_max_m: the range of depths treated as measurements at all.
     background_threshold_m: a pixel is foreground where it is nearer than the reference frame by
-        more than this (structured-light noise is ~1-2 mm at 0.5 m; a finger is ~15 mm thick).
+        more than this (structured-light noise is ~1-2 mm at 0.5 m, twice that in the difference
+        of two noisy frames; a finger is ~15 mm thick).
+    weak_threshold_m, weak_window_px: hysteresis for what lies just above the desk. A pixel whose
+        difference from the reference frame, averaged over the near-desk pixels of its
+        weak_window_px window, exceeds weak_threshold_m is weak foreground, kept where it touches
+        the (strong) foreground. The average brings the noise of the difference under a millimetre,
+        so the last millimetres of a fingertip on the desk, invisible at background_threshold_m,
+        are measured; a patch of desk noise is not connected to a hand and stays out.
+        weak_window_px = 0 turns this off.
+    observable_margin_m: a surface this much nearer than the reference frame than the threshold
+        in force (weak or strong) is measured for certain; nearer the desk it may have been cut
+        away. The fitter treats skin within threshold + margin of the desk as unobservable
+        (`Observation.background_band_m`).
     gaussian_sigma_px: sigma of the paper's 3x3 Gaussian window.
     speckle_min_pixels: connected regions smaller than this are speckle and removed.
     flying_jump_m: a pixel whose depth differs from its 3x3 median by more than this is a flying
@@ -98,6 +110,9 @@ class PreprocessConfig:
     z_min_m: float = 0.1
     z_max_m: float = 3.0
     background_threshold_m: float = 0.005
+    weak_threshold_m: float = 0.002
+    weak_window_px: int = 5
+    observable_margin_m: float = 0.002
     gaussian_sigma_px: float = 0.85
     speckle_min_pixels: int = 60
     flying_jump_m: float = 0.012
@@ -124,7 +139,7 @@ class PreprocessConfig:
     stride: int = 2
 
     def __post_init__(self) -> None:
-        positive = ("z_max_m", "background_threshold_m", "gaussian_sigma_px", "flying_jump_m",
+        positive = ("z_max_m", "background_threshold_m", "weak_threshold_m", "gaussian_sigma_px", "flying_jump_m",
                     "continuity_jump_m", "nearest_band_m", "split_width_m", "track_gate_m",
                     "forearm_search_ratio", "forearm_min_thickness_ratio", "wrist_cut_ratio")
         for f in fields(self):
@@ -151,11 +166,16 @@ class PreprocessConfig:
             raise ValueError(
                 f"PreprocessConfig.nearest_max_hands must be 1 or 2, got {self.nearest_max_hands!r}")
         for name in ("speckle_min_pixels", "min_hand_pixels", "rim_erosion_px", "rim_erosion_with_background_px", "stride",
-                     "border_max_pixels"):
+                     "border_max_pixels", "weak_window_px"):
             value = getattr(self, name)
             lowest = 1 if name == "stride" else 0
             if int(value) != value or value < lowest:
                 raise ValueError(f"PreprocessConfig.{name} must be an integer >= {lowest}, got {value!r}")
+        if self.weak_threshold_m >= self.background_threshold_m:
+            raise ValueError(f"PreprocessConfig.weak_threshold_m ({self.weak_threshold_m}) must be below "
+                             f"background_threshold_m ({self.background_threshold_m})")
+        if self.observable_margin_m < 0:
+            raise ValueError(f"PreprocessConfig.observable_margin_m must be >= 0, got {self.observable_margin_m!r}")
         if self.split_margin_m < 0:
             raise ValueError(f"PreprocessConfig.split_margin_m must be >= 0, got {self.split_margin_m!r}")
 
@@ -193,12 +213,16 @@ class Observation:
     depth_filtered: (H, W) float32 metres, 0 outside the kept hands: the Gaussian-filtered depth.
     K: (3, 3) float64 intrinsics the points were back-projected with.
     mode: "background" (reference-frame subtraction) or "nearest" (nearest blob in a depth band).
+    background_band_m: skin nearer the reference frame than this may have been cut away with it
+        (the threshold in force plus PreprocessConfig.observable_margin_m): the fitter expects no
+        measurement there.
     """
 
     hands: list[HandObservation]
     depth_filtered: np.ndarray
     K: np.ndarray
     mode: Literal["background", "nearest"] = "background"
+    background_band_m: float = 0.007
 
     def hand(self, label: HandLabel) -> HandObservation | None:
         """The hand with this label, or None."""
@@ -339,6 +363,8 @@ class Preprocessor:
             bg_valid = (background > cfg.z_min_m) & (background < cfg.z_max_m)
             # Where the reference frame has no measurement, anything valid may be a hand.
             fg = valid & (~bg_valid | (depth < background - cfg.background_threshold_m))
+            if cfg.weak_window_px > 0:
+                fg = _grow_into_weak(fg, depth, background, valid & bg_valid, cfg)
         else:
             mode = "nearest"
             fg = valid.copy()
@@ -419,7 +445,9 @@ class Preprocessor:
                                          pixels=np.stack([u, v], axis=1).astype(np.int64), mask=mask,
                                          bbox=(u0, v0, u1 - u0, v1 - v0), track_id=track_id))
         hands.sort(key=lambda hnd: 0 if hnd.label == "left" else 1)
-        return Observation(hands=hands, depth_filtered=depth_filtered, K=K, mode=mode)
+        threshold = cfg.weak_threshold_m if cfg.weak_window_px > 0 else cfg.background_threshold_m
+        return Observation(hands=hands, depth_filtered=depth_filtered, K=K, mode=mode,
+                           background_band_m=threshold + cfg.observable_margin_m)
 
     # ----------------------------------------------------------------------------------------
     def _regions(self, depth: np.ndarray, fg: np.ndarray, offset: tuple[int, int]) -> list[_Region]:
@@ -564,6 +592,41 @@ class Preprocessor:
 
         self._tracks = [_Track(ids[i], labels[i], cents[i]) for i in range(len(regions))]
         return [(regions[i], ids[i], labels[i]) for i in range(len(regions))]
+
+
+def _grow_into_weak(fg: np.ndarray, depth: np.ndarray, background: np.ndarray, both_valid: np.ndarray,
+                    cfg: PreprocessConfig) -> np.ndarray:
+    """fg (H, W) bool grown by the weak foreground connected to it (PreprocessConfig.weak_*).
+
+    depth, background: (H, W) float32 metres; both_valid: (H, W) bool, both measured.
+    """
+    if not fg.any():
+        return fg
+    # Only around the foreground: a fingertip's last millimetres touch the rest of the finger.
+    pad = 4 * cfg.weak_window_px
+    bu, bv, bw, bh = cv2.boundingRect(fg.astype(np.uint8))
+    box = (slice(max(bv - pad, 0), min(bv + bh + pad, fg.shape[0])),
+           slice(max(bu - pad, 0), min(bu + bw + pad, fg.shape[1])))
+    diff = np.where(both_valid[box], background[box] - depth[box], 0.0).astype(np.float32)
+    # 1. The difference averaged over the near-desk pixels of each window (the hand's own
+    #    pixels, far in front of the desk, would otherwise spill weak foreground all around it).
+    near = (both_valid[box] & ~fg[box] & (np.abs(diff) < cfg.background_threshold_m)).astype(np.float32)
+    k = (cfg.weak_window_px, cfg.weak_window_px)
+    num = cv2.boxFilter(diff * near, -1, k, normalize=False, borderType=cv2.BORDER_CONSTANT)
+    den = cv2.boxFilter(near, -1, k, normalize=False, borderType=cv2.BORDER_CONSTANT)
+    mean = num / np.maximum(den, 1.0)
+    weak = (near > 0) & (mean > cfg.weak_threshold_m) & (diff > 0.5 * cfg.weak_threshold_m)
+    if not weak.any():
+        return fg
+    # 2. Hysteresis: weak pixels count only in a 4-connected region holding strong foreground.
+    both = (fg[box] | weak).astype(np.uint8)
+    n, labels = cv2.connectedComponents(both, connectivity=4)
+    keep = np.zeros(n, bool)
+    keep[np.unique(labels[fg[box]])] = True
+    keep[0] = False
+    out = fg.copy()
+    out[box] |= keep[labels] & weak
+    return out
 
 
 def _far_side_of_jumps(depth: np.ndarray, fg: np.ndarray, jump_m: float) -> np.ndarray:

@@ -71,7 +71,9 @@ class HandState:
     q: (30,) pose, camera frame (NaN when absent); scale: overall scale of the hand;
     fingertips: (5, 3) camera frame metres, thumb to little (NaN when absent);
     confidence: 0..1; residual_m: eq. 11 over the visible vertices; iterations; lost: this frame
-    declared the track lost; initialised: this frame started a new track; ms: fitting time.
+    declared the track lost; initialised: this frame started a new track; ms: fitting time;
+    finger_observed: (5,) 0..1, thumb..little: how well the camera sees each fingertip (0: hidden,
+    its position is the model's guess; see LMSolver).
     """
 
     label: str
@@ -85,6 +87,7 @@ class HandState:
     lost: bool = False
     initialised: bool = False
     age: int = 0                     # frames this track has been followed
+    finger_observed: np.ndarray = field(default_factory=lambda: np.zeros(5))
     ms: float = 0.0
 
 
@@ -152,6 +155,7 @@ class HandTrack:
         st.fingertips = scaled(self.model.fingertips(q), q, self.scale)
         st.confidence = conf
         st.age = self.frames
+        st.finger_observed = np.asarray(getattr(self, "_observed", np.ones(5)), dtype=float).copy()
         st.residual_m = self._residual
         st.iterations = it
         if self.low >= self.cfg.lost_frames:
@@ -182,6 +186,7 @@ class HandTrack:
         after = self.chamfer(r.q, self.scale, data, K, seed=seed)
         if after < before - self.cfg.retry_gain_m:
             self._coverage = (r.m2d_inliers, r.d2m_inliers)
+            self._observed = r.finger_observed
             return r.q
         return q
 
@@ -198,6 +203,7 @@ class HandTrack:
         self._residual = r.residual_m
         # The LM's last pairing measured both coverages already (PMF: measure them afresh).
         self._coverage = (r.m2d_inliers, r.d2m_inliers) if self.cfg.solver == "lm" else None
+        self._observed = r.finger_observed if self.cfg.solver == "lm" else np.ones(5)
         return r.q, r.iterations
 
     @staticmethod
@@ -295,6 +301,7 @@ class HandTrack:
                           iterations=self.cfg.init_refine_iterations)
         self.scale = r.scale
         self._residual = r.residual_m
+        self._observed = r.finger_observed
         q = r.q
         for _ in range(5):                   # every finger once from its neutral posture
             q = self.retry_finger(data, q, K)
@@ -362,11 +369,13 @@ class Tracker:
         return {"left": (P[~to_right], U[~to_right]), "right": (P[to_right], U[to_right])}
 
     def update(self, observation, background: np.ndarray | None = None,
-               background_threshold_m: float = 0.007) -> list[HandState]:
+               background_threshold_m: float | None = None) -> list[HandState]:
         """observation: handfit.preprocess.Observation; background: (H, W) float32 metres, the
         static reference frame the observation was subtracted from (None: none);
-        background_threshold_m: preprocessing's difference threshold plus the noise margin.
-        Returns [left state, right state]."""
+        background_threshold_m: how near the background skin may have been cut away with it
+        (None: the observation's background_band_m). Returns [left state, right state]."""
+        if background_threshold_m is None:
+            background_threshold_m = float(getattr(observation, "background_band_m", 0.007))
         bg = None
         if background is not None:
             # The reference frame is static: prepare it (hole filling) once, not every frame.

@@ -284,3 +284,37 @@ def test_forearm_cut_shortens_the_real_hand():
     assert np.ptp(whole.points[:, 1]) > 0.3           # hand and forearm: over 30 cm
     assert np.ptp(cut.points[:, 1]) < 0.2
     assert (cut.mask & ~whole.mask).sum() == 0
+
+
+def test_a_fingertip_just_above_the_desk_is_kept_but_desk_noise_is_not():
+    """Hysteresis: the last millimetres of a finger touching the desk (2-5 mm in front of it,
+    under background_threshold_m) are foreground where they touch the hand; a patch of the desk
+    as near, touching nothing, is not."""
+    rng = np.random.default_rng(3)
+    background = np.full((H, W), DESK, np.float32)
+    depth = background.copy()
+    depth[60:180, 40:120] = DESK - 0.03                  # a "hand" 3 cm in front of the desk
+    # Its finger, sloping down from 30 mm in front of the desk at u = 120 to a pad 3.5 mm in
+    # front of it (the pad's underside on the desk) from u = 140 to 160.
+    slope = np.concatenate([np.linspace(0.03, 0.0035, 21), np.full(20, 0.0035)])
+    depth[100:112, 120:161] = DESK - slope
+    weak_part = (slope < 0.005) & (np.arange(41) < 38)  # under the strong threshold (the very
+    #                                                     end blurs into the desk around it)
+    depth[40:52, 220:250] = DESK - 0.0035                # the same depth, alone: desk noise
+    noise = rng.normal(0, 0.0008, (2, H, W)).astype(np.float32)
+    obs = Preprocessor(PreprocessConfig(stride=1, max_hands=1)).process(depth + noise[0], K, background + noise[1])
+    (hand,) = obs.hands
+    tip = hand.mask[101:111, 120:161][:, weak_part]
+    assert tip.mean() > 0.8
+    assert not hand.mask[40:52, 220:250].any()
+    assert obs.background_band_m < PreprocessConfig().background_threshold_m
+    # Without the hysteresis only the hand itself is found, and the band is the full threshold.
+    obs = Preprocessor(PreprocessConfig(stride=1, max_hands=1, weak_window_px=0)).process(
+        depth + noise[0], K, background + noise[1])
+    assert obs.hands[0].mask[100:112, 120:161][:, weak_part].mean() < 0.2
+    assert obs.background_band_m == pytest.approx(0.005 + 0.002)
+
+
+def test_weak_threshold_must_lie_under_the_strong_one():
+    with pytest.raises(ValueError, match="weak_threshold_m"):
+        PreprocessConfig(weak_threshold_m=0.006)
