@@ -70,6 +70,7 @@ class Scene:
         self.heights_mm = np.full((n_frames, 2, 5), HOVER_MM)
         self.keys = np.array([HOME_KEYS] * n_frames, dtype=object)
         self.confidence = np.ones((n_frames, 2))
+        self.observed = np.ones((n_frames, 2, 5))
 
     def move(self, hand: int, finger: int, start: int, heights_mm) -> "Scene":
         """Set the finger's heights from frame `start` on (a list; NaN = not tracked)."""
@@ -91,6 +92,8 @@ class Scene:
                 "keys": [list(hand) for hand in self.keys[k]],
                 "confidence": [float(c) for c in self.confidence[k]],
             })
+            if not np.all(self.observed[k] == 1):
+                frames[-1]["observed"] = [[float(o) for o in hand] for hand in self.observed[k]]
         events = [{"frame": k, "t": frame_time(k), "code": code, "down": kind == "down"}
                   for k, code, kind in expected]
         return {"name": name, "description": description, "fps": FPS, "config": dict(WIDE if config is None else config),
@@ -321,10 +324,22 @@ def two_thumbs_space():
                       [(4, "KEY_SPACE", "down"), (10, "KEY_SPACE", "up")])
 
 
+def unseen_thumb():
+    s = Scene(20)
+    s.observed[:, RIGHT, THUMB] = 0.0              # hidden behind the hand all along
+    s.move(RIGHT, THUMB, 3, [0.5, 14.0])           # its guessed height dips for one frame
+    s.move(RIGHT, THUMB, 10, [7.0, 0.5, 0.4, 0.5, 12.0])
+    s.move(LEFT, INDEX, 3, [0.5, 14.0])            # a seen fingertip's one frame is a press
+    return s.document("unseen_thumb", "The right thumb is hidden from the camera: a one-frame dip of its "
+                      "guessed height is nothing; a strike that stays down is a press, one frame after "
+                      "touch-down. The seen left index presses in its first frame down.",
+                      [(3, "KEY_F", "down"), (4, "KEY_F", "up"), (12, "KEY_SPACE", "down"), (14, "KEY_SPACE", "up")])
+
+
 SCENARIOS = [single_touch, hold, double_tap, bounce, resting_hand_together, resting_hand_slow,
              rest_after_press, hand_down_staggered, typing_neighbours_near, settle_vs_gentle_strike, typist_like,
              hover, shift_held, shift_same_frame, low_confidence, confidence_drop,
-             hysteresis, glitch, tracking_lost, no_key, two_thumbs_space]
+             hysteresis, glitch, tracking_lost, no_key, two_thumbs_space, unseen_thumb]
 
 
 # -- golden files ----------------------------------------------------------------------------------
@@ -359,7 +374,8 @@ def run_golden(doc: dict, cfg: PressConfig | None = None) -> list[KeyEvent]:
         heights = np.array([[math.nan if h is None else h / 1000.0 for h in hand]
                             for hand in frame["heights_mm"]])
         keys = np.array([[-1 if c is None else codes[c] for c in hand] for hand in frame["keys"]])
-        events += detector.update(frame["t"], heights, keys, np.array(frame["confidence"]))
+        observed = np.array(frame["observed"]) if "observed" in frame else None
+        events += detector.update(frame["t"], heights, keys, np.array(frame["confidence"]), observed=observed)
     return events
 
 

@@ -127,7 +127,8 @@ class Pipeline:
         if self.keyplane is not None:
             touch = self.keyplane.touches(tips)
             heights = touch.height
-            events = self.detector.update(frame.timestamp, touch.height, touch.key_index, conf)
+            observed = np.stack([s.finger_observed for s in states])
+            events = self.detector.update(frame.timestamp, touch.height, touch.key_index, conf, observed=observed)
         tracking = "lost" if lost else ("ok" if np.any(conf >= self.press_cfg.min_confidence) else "none")
         return PipelineOutput(events=events, tracking=tracking, confidence=conf, fingertips=tips,
                               heights=heights, ms=1000.0 * (time.perf_counter() - t0),

@@ -7,6 +7,9 @@ One small state machine per finger (hand 0 = left, 1 = right; fingers 0..4 = thu
          └─(the same, while rest_fingers fingers of the hand are near the desk)──▶ PENDING
     PENDING ──(the others leave | rest_window_s passes | it lifts)──▶ DOWN           [key-down]
             └─(the hand comes to rest | tracking lost | confidence low)──▶ BLOCKED    [nothing]
+    IDLE ──(a strike by a fingertip the camera does not see)──▶ CONFIRM
+    CONFIRM ──(still below down_height_m in the next frame)──▶ DOWN                   [key-down]
+            └─(anything else)──▶ IDLE (lifted) / BLOCKED                             [nothing]
     IDLE ──(below down_height_m, but not a press)──▶ BLOCKED                           [nothing]
     DOWN ──(above up_height_m | untracked > lost_grace_s | confidence low |
             the whole hand comes to rest, for a key that is not a modifier)──▶ IDLE/BLOCKED [key-up]
@@ -40,6 +43,11 @@ One small state machine per finger (hand 0 = left, 1 = right; fingers 0..4 = thu
   its held keys are released when it drops there.
 - Tracking glitches: a height that jumps by more than `max_height_jump_m` between two frames is
   ignored for that frame (the fitter snapping to a wrong finger for a frame is not a press).
+- Unseen fingertips: where the tracker reports a fingertip hidden (its `observed` below
+  `min_observed`: the thumb behind the hand in a camera facing the typist), its height is the
+  model's guess and jumps for a frame now and then. Such a touch-down is a press only if the
+  fingertip is still down in the next frame (CONFIRM): one frame more latency for those strikes,
+  none for the fingertips the camera sees.
 - Key codes are counted per key: two fingers on one key (both thumbs on the space bar) give one
   key-down and one key-up.
 - Within one frame, releases come before presses (a key released and struck again in the same
@@ -118,6 +126,8 @@ class PressConfig:
         the fitter's fingers settle over a new track's first frames.
     lost_grace_s: a held key survives its fingertip being untracked this long (0.05 s: one missed
         frame at 30 fps); it is released at the first frame after.
+    min_observed: a fingertip seen less than this (the tracker's 0..1 per finger) is unseen: its
+        touch-downs wait a frame for confirmation (see CONFIRM above).
     """
 
     down_height_m: float = 0.0065
@@ -133,6 +143,7 @@ class PressConfig:
     max_height_jump_m: float = 0.03
     lost_grace_s: float = 0.05
     warmup_s: float = 0.5
+    min_observed: float = 0.5
 
     def __post_init__(self):
         for f in fields(self):
@@ -145,7 +156,7 @@ class PressConfig:
                 raise ValueError(f"{f.name} must be a finite number, got {value!r}")
             if value < 0 or (value == 0 and f.name not in ("min_dwell_s", "debounce_s", "min_confidence",
                                                             "min_down_velocity_mps", "lost_grace_s",
-                                                            "rest_window_s", "warmup_s")):
+                                                            "rest_window_s", "warmup_s", "min_observed")):
                 raise ValueError(f"{f.name} must be > 0, got {value!r}")
         if self.up_height_m <= self.down_height_m:
             raise ValueError(f"up_height_m ({self.up_height_m}) must exceed down_height_m ({self.down_height_m}): "
@@ -155,6 +166,8 @@ class PressConfig:
                              f"down_height_m ({self.down_height_m})")
         if self.min_confidence > 1:
             raise ValueError(f"min_confidence must be between 0 and 1, got {self.min_confidence!r}")
+        if self.min_observed > 1:
+            raise ValueError(f"min_observed must be between 0 and 1, got {self.min_observed!r}")
         if self.min_dwell_s > self.debounce_s:
             raise ValueError(f"min_dwell_s ({self.min_dwell_s}) must not exceed debounce_s ({self.debounce_s})")
         if self.max_height_jump_m <= self.up_height_m:
@@ -165,6 +178,7 @@ class PressConfig:
 class Phase(Enum):
     IDLE = "idle"          # armed: the next touch-down may press
     PENDING = "pending"    # touched down while the whole hand was near the desk: press or rest?
+    CONFIRM = "confirm"    # an unseen fingertip touched down: a press if it is still down next frame
     DOWN = "down"          # pressing (holding a key)
     BLOCKED = "blocked"    # on or near the desk without pressing; re-armed once seen above up_height_m
 
@@ -225,7 +239,7 @@ class PressDetector:
 
     # -- the frame update ----------------------------------------------------------------------
 
-    def update(self, t: float, heights, key_index, confidence, velocities=None) -> list[KeyEvent]:
+    def update(self, t: float, heights, key_index, confidence, velocities=None, observed=None) -> list[KeyEvent]:
         """Advance by one frame; returns the key events it causes (in emission order).
 
         t: seconds, the frame clock; must increase from call to call.
@@ -234,9 +248,18 @@ class PressDetector:
         confidence: (2,) float 0..1 tracking confidence per hand (NaN counts as 0).
         velocities: optional (2, 5) float m/s, rate of change of height (negative = downwards);
             NaN entries (or None): the speed comes from the heights themselves.
+        observed: optional (2, 5) float 0..1, how well the camera sees each fingertip (None: all
+            seen); below min_observed a touch-down waits a frame for confirmation.
         """
         heights, key_index, confidence, velocities = self._check_inputs(t, heights, key_index,
                                                                         confidence, velocities)
+        if observed is None:
+            seen = np.ones((N_HANDS, N_FINGERS), bool)
+        else:
+            observed = np.asarray(observed, dtype=np.float64)
+            if observed.shape != (N_HANDS, N_FINGERS):
+                raise ValueError(f"observed must have shape (2, 5) or be None, got {observed.shape}")
+            seen = ~(observed < self.cfg.min_observed)      # NaN counts as seen
         t = float(t)
         self._last_t = t
         cfg = self.cfg
@@ -275,7 +298,7 @@ class PressDetector:
             near = sum(kinds[f] == _TRACKED and heights[hand, f] < cfg.rest_near_height_m for f in range(N_FINGERS))
             if resting:
                 for f, finger in enumerate(fingers):
-                    if finger.phase is Phase.PENDING:
+                    if finger.phase in (Phase.PENDING, Phase.CONFIRM):
                         finger.phase, finger.pending_code = Phase.BLOCKED, None
                     elif (not self._resting[hand] and finger.phase is Phase.DOWN
                           and finger.code not in MODIFIER_CODES):
@@ -296,6 +319,13 @@ class PressDetector:
                     elif lifted[f]:
                         self._release(finger, hand, f, t, ups)
                         finger.phase = Phase.IDLE
+                elif finger.phase is Phase.CONFIRM:
+                    # An unseen fingertip's touch-down: a press only if it stays down.
+                    if contact[f]:
+                        self._press(finger, hand, f, t, downs)
+                    else:
+                        finger.phase = Phase.IDLE if lifted[f] else Phase.BLOCKED
+                        finger.pending_code = None
                 elif finger.phase is Phase.PENDING:
                     # Decide a touch-down made while the rest of the hand was near the desk.
                     if kind == _LOST:
@@ -315,6 +345,8 @@ class PressDetector:
                                 # The hand may be coming down to rest: wait (at most
                                 # rest_window_s) for the other fingers to land or to leave.
                                 finger.phase = Phase.PENDING
+                            elif not seen[hand, f]:
+                                finger.phase = Phase.CONFIRM
                             else:
                                 self._press(finger, hand, f, t, downs)
                         else:
