@@ -73,7 +73,7 @@ class LMConfig:
     collision_min_m: float = 0.015
     collision_sigma_m: float = 0.002
     scale_sigma: float = 0.08
-    scale_fit_below_m: float = 0.004    # estimate the scale only while the fit is this good
+    scale_fit_below_m: float = 0.006    # estimate the scale only while the fit is this good
     scale_range: tuple[float, float] = (0.8, 1.25)
     # A fingertip counts as seen when this fraction of its last phalanx's vertices is visible with
     # a measurement within inlier_m (about a third of them face the camera at best).
