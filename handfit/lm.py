@@ -243,8 +243,9 @@ class LMSolver:
             n1 = int(ok1.sum())
             d_surf = d2[ok2]
             if len(pd):
-                face = nearest_incident_face(data.points[pd], idx[n1:], V, m.faces, self._incident)
-                a, b, cc = (V[m.faces[face, i]] for i in range(3))
+                corners = V[m.faces]                                            # (F, 3, 3)
+                face = nearest_incident_face(data.points[pd], idx[n1:], corners.mean(axis=1), self._incident)
+                a, b, cc = (corners[face, i] for i in range(3))
                 fn = np.cross(b - a, cc - a)
                 nrm = nrm.copy()
                 nrm[n1:] = fn / np.maximum(np.linalg.norm(fn, axis=1, keepdims=True), 1e-12)

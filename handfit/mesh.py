@@ -85,14 +85,14 @@ def incident_faces(n_vertices: int, triangles: np.ndarray) -> np.ndarray:
     return out
 
 
-def nearest_incident_face(points: np.ndarray, vertex: np.ndarray, vertices: np.ndarray,
-                          triangles: np.ndarray, incident: np.ndarray) -> np.ndarray:
+def nearest_incident_face(points: np.ndarray, vertex: np.ndarray, centroids: np.ndarray,
+                          incident: np.ndarray) -> np.ndarray:
     """For points (n, 3) each paired with a mesh vertex (n,), the face around that vertex whose
-    centroid is nearest the point (n,) int: the facet the point lies on, for a point near a
-    flat-shaded surface."""
+    centroid (centroids: (F, 3)) is nearest the point, (n,) int: the facet the point lies on, for
+    a point near a flat-shaded surface. incident: `incident_faces` of the mesh."""
     cand = incident[vertex]                                              # (n, deg)
-    cent = vertices[triangles[np.maximum(cand, 0)]].mean(axis=2)         # (n, deg, 3)
-    d = np.einsum("ndk,ndk->nd", cent - points[:, None], cent - points[:, None])
+    diff = centroids[np.maximum(cand, 0)] - points[:, None]              # (n, deg, 3)
+    d = np.einsum("ndk,ndk->nd", diff, diff)
     d[cand < 0] = np.inf
     return cand[np.arange(len(cand)), np.argmin(d, axis=1)]
 

@@ -621,11 +621,12 @@ def _grow_into_weak(fg: np.ndarray, depth: np.ndarray, background: np.ndarray, b
     # 2. Hysteresis: weak pixels count only in a 4-connected region holding strong foreground.
     both = (fg[box] | weak).astype(np.uint8)
     n, labels = cv2.connectedComponents(both, connectivity=4)
-    keep = np.zeros(n, bool)
-    keep[np.unique(labels[fg[box]])] = True
+    keep = np.bincount(labels[fg[box]], minlength=n) > 0
     keep[0] = False
     out = fg.copy()
-    out[box] |= keep[labels] & weak
+    vw, uw = np.nonzero(weak)
+    kept = keep[labels[vw, uw]]
+    out[box][vw[kept], uw[kept]] = True
     return out
 
 

@@ -227,7 +227,7 @@ def test_incident_faces_and_the_facet_a_surface_point_lies_on(right):
     tri = V[right.faces[faces]]
     P = np.einsum("nk,nkj->nj", b, tri)
     corner = right.faces[faces, np.argmax(b, axis=1)]
-    found = nearest_incident_face(P, corner, V, right.faces, inc)
+    found = nearest_incident_face(P, corner, V[right.faces].mean(axis=1), inc)
     assert np.mean(found == faces) > 0.9
     assert np.allclose(distance_to_triangles(P, *tri.transpose(1, 0, 2)), 0.0, atol=1e-12)
     # off the surface: the distance along the normal inside, to the nearest edge or corner outside
