@@ -97,11 +97,12 @@ class PressConfig:
     min_down_velocity_mps: a strike comes down from above up_height_m at least this fast on
         average (m/s, from a frame within velocity_window_s before touch-down to the touch-down
         frame). Strikes arrive at 0.2-0.5 m/s and cross the hysteresis band within a frame or two;
-        0.06 m/s still accepts a gentle strike (10-15 mm in 80-120 ms) and the typist's double
-        letters (down from a 3-4.5 mm lift in one or two frames, 0.06-0.1 m/s). With 1 mm of height noise
-        a finger creeping down at 2 cm/s still presses in about 4 % of such settles (0.08 m/s:
-        about 1 %, but then about 1 % of gentle strikes are missed; figures from a simple strike
-        model, not from people).
+        0.1 m/s still accepts a gentle strike (10 mm in 90 ms) and the typist's double letters
+        (a re-lift of at least 12 mm, struck down within a frame or two). Fingers that follow a
+        striking neighbour down to their hover height (tendon coupling) do it more slowly; with
+        the fitter's height errors near the desk, 0.06 m/s let such fingers type: on the front
+        camera's three bench sentences the CER was 0.34 at 0.06 m/s and 0.28 at 0.1 m/s (0.32 at
+        0.15 m/s, where gentle strikes are lost), with no change from the true fingertips.
     velocity_window_s: how far back the lift is looked for (0.1 s = 3 frames at 30 fps).
     min_dwell_s: least time a key stays down (0.03 s: a one-frame contact at 30 fps is kept).
     debounce_s: least time between two presses of the same finger. 0.08 s lies between a bounce
@@ -132,7 +133,7 @@ class PressConfig:
 
     down_height_m: float = 0.0065
     up_height_m: float = 0.0085
-    min_down_velocity_mps: float = 0.06
+    min_down_velocity_mps: float = 0.1
     velocity_window_s: float = 0.10
     min_dwell_s: float = 0.03
     debounce_s: float = 0.08
