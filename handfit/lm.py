@@ -207,10 +207,13 @@ class LMSolver:
             if it == n_iter:
                 break
             steps += 1
-            Jv = m.jacobian(q, vis)
+            rows = np.concatenate([strict[ok1], k2[ok2]])      # into vis
+            # The Jacobian of the paired vertices only (each once), not of all visible ones.
+            paired, row_of = np.unique(rows, return_inverse=True)
+            Jv = m.jacobian(q, vis[paired])
             Jv[:, :, 3:] *= s
             if estimate_scale:
-                Jv = np.concatenate([Jv, (V1[vis] - q[:3])[:, :, None]], axis=2)
+                Jv = np.concatenate([Jv, (V1[vis[paired]] - q[:3])[:, :, None]], axis=2)
             if not optimise_fingers(it):
                 Jv[:, :, 6:30] = 0.0
             # The size of the hand is only judged once the pose fits: far off, a smaller or larger
@@ -223,11 +226,10 @@ class LMSolver:
                 A_sil[:, 30] = 0.0
             if A_sil is not None and not optimise_fingers(it):
                 A_sil[:, 6:30] = 0.0
-            rows = np.concatenate([strict[ok1], k2[ok2]])      # into vis
             pj, pd = j1[ok1], ds[ok2]
             target = np.concatenate([data.points[pj], data.points[pd]])
             idx = vis[rows]
-            J = Jv[rows]
+            J = Jv[row_of]
             # Residual metric: the full offset, with its component along the surface normal
             # weighted 1 and the tangential part `tangent_weight`. Pure point-to-plane lets a
             # point slide along its plane: a model too small (or a finger too short) is then not
@@ -286,7 +288,7 @@ class LMSolver:
                     accepted += 1
                     q, s = q_new, s_new
                     break
-                Vn = scaled(m.points(q_new, vis), q_new, s_new)[rows]   # each vertex skinned once
+                Vn = scaled(m.points(q_new, vis[paired]), q_new, s_new)[row_of]   # each vertex once
                 rn = np.einsum("nij,nj->ni", M, Vn - target).reshape(-1) / c.sigma_m
                 cost_new = (0.5 * np.sum(w * rn * rn) + self._priors(q_new, s_new, q_prev, estimate_scale, cost_only=True)
                             + self._silhouette_cost(data, q_new, s_new, sil_idx, K))
@@ -422,13 +424,12 @@ class LMSolver:
         over = np.maximum(q - self._hi, 0) + np.minimum(q - self._lo, 0)
         cost += 0.5 * np.sum((over / c.limit_sigma) ** 2)
         # interpenetration of neighbouring fingers
-        if cost_only:
-            pts = self.model.joints(q)
-            P, Jp = np.array([pts[nm] for nm in _COLLISION_NAMES]), None
-        else:
-            P, Jp = self.model.joint_jacobian(q, _COLLISION_NAMES)
-        P = scaled(P, q, s)
+        pts = self.model.joints(q)
+        P, Jp = scaled(np.array([pts[nm] for nm in _COLLISION_NAMES]), q, s), None
         pos = {nm: i for i, nm in enumerate(_COLLISION_NAMES)}
+        if not cost_only and any(np.linalg.norm(P[pos[f"{a}_{j}"]] - P[pos[f"{b}_{j}"]]) < c.collision_min_m * s
+                                 for a, b, j in _COLLISION_PAIRS):
+            Jp = self.model.joint_jacobian(q, _COLLISION_NAMES)[1]   # only when some pair is close
         for a, b, j in _COLLISION_PAIRS:
             ia, ib = pos[f"{a}_{j}"], pos[f"{b}_{j}"]
             d = P[ia] - P[ib]
