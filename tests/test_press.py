@@ -329,17 +329,32 @@ def unseen_thumb():
     s.observed[:, RIGHT, THUMB] = 0.0              # hidden behind the hand all along
     s.move(RIGHT, THUMB, 3, [0.5, 14.0])           # its guessed height dips for one frame
     s.move(RIGHT, THUMB, 10, [7.0, 0.5, 0.4, 0.5, 12.0])
-    s.move(LEFT, INDEX, 3, [0.5, 14.0])            # a seen fingertip's one frame is a press
+    s.move(LEFT, INDEX, 6, [0.5, 14.0])            # a seen fingertip's one frame is a press
     return s.document("unseen_thumb", "The right thumb is hidden from the camera: a one-frame dip of its "
                       "guessed height is nothing; a strike that stays down is a press, one frame after "
                       "touch-down. The seen left index presses in its first frame down.",
-                      [(3, "KEY_F", "down"), (4, "KEY_F", "up"), (12, "KEY_SPACE", "down"), (14, "KEY_SPACE", "up")])
+                      [(6, "KEY_F", "down"), (7, "KEY_F", "up"), (12, "KEY_SPACE", "down"), (14, "KEY_SPACE", "up")])
+
+
+def struck_order_kept():
+    s = Scene(14)
+    # J touches down while the right hand's other fingers are near the desk: it waits (PENDING)
+    # until they leave, two frames later. F is struck in between.
+    s.move(RIGHT, INDEX, 3, [8.0, 0.5, 0.4, 0.5, 0.5, 12.0])
+    for finger in (THUMB, MIDDLE, RING, LITTLE):
+        s.move(RIGHT, finger, 3, [11.0, 10.0, 10.0, 15.0])
+    s.move(LEFT, INDEX, 4, [8.0, 0.5, 0.5, 12.0])
+    return s.document("struck_order_kept", "J is struck (frame 4) and waits while the right hand's other "
+                      "fingers are near the desk; F is struck a frame later. When J is decided both go "
+                      "out, J first: keys leave in the order they were struck.",
+                      [(6, "KEY_J", "down"), (6, "KEY_F", "down"), (7, "KEY_F", "up"), (8, "KEY_J", "up")])
 
 
 SCENARIOS = [single_touch, hold, double_tap, bounce, resting_hand_together, resting_hand_slow,
              rest_after_press, hand_down_staggered, typing_neighbours_near, settle_vs_gentle_strike, typist_like,
              hover, shift_held, shift_same_frame, low_confidence, confidence_drop,
-             hysteresis, glitch, tracking_lost, no_key, two_thumbs_space, unseen_thumb]
+             hysteresis, glitch, tracking_lost, no_key, two_thumbs_space, unseen_thumb,
+             struck_order_kept]
 
 
 # -- golden files ----------------------------------------------------------------------------------

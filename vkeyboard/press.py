@@ -48,6 +48,8 @@ One small state machine per finger (hand 0 = left, 1 = right; fingers 0..4 = thu
   model's guess and jumps for a frame now and then. Such a touch-down is a press only if the
   fingertip is still down in the next frame (CONFIRM): one frame more latency for those strikes,
   none for the fingertips the camera sees.
+- Order: while a touch-down waits (PENDING, CONFIRM), the events of later frames wait behind it
+  and go out after it, so that keys leave in the order they were struck.
 - Key codes are counted per key: two fingers on one key (both thumbs on the space bar) give one
   key-down and one key-up.
 - Within one frame, releases come before presses (a key released and struck again in the same
@@ -193,6 +195,7 @@ class _Finger:
         self.down_t = -math.inf               # when it went down
         self.release_due: float | None = None  # a lift before min_dwell_s: key-up due at this time
         self.pending_code: str | None = None   # the key under a touch-down not yet decided (PENDING)
+        self.touch_t = -math.inf              # when its last touch-down crossed the down threshold
         self.last_press_t = -math.inf
         self.last_h = math.nan                # last tracked height and its time
         self.last_t = -math.inf
@@ -229,6 +232,9 @@ class PressDetector:
         self._resting = [False] * N_HANDS
         self._held: dict[str, int] = {}   # code -> number of fingers holding it
         self._last_t = -math.inf
+        # Events held back behind a touch-down still being decided (PENDING or CONFIRM), so that
+        # keys go out in the order they were struck: (when it happened, KeyEvent).
+        self._outbox: list[tuple[float, KeyEvent]] = []
 
     @property
     def held_codes(self) -> tuple[str, ...]:
@@ -342,6 +348,7 @@ class PressDetector:
                         if self._strikes(finger, t, resting, int(key_index[hand, f])):
                             finger.pending_code = self.codes[int(key_index[hand, f])]
                             finger.last_press_t = t
+                            finger.touch_t = self._crossing_time(finger, t)
                             if near >= cfg.rest_fingers and cfg.rest_window_s > 0:
                                 # The hand may be coming down to rest: wait (at most
                                 # rest_window_s) for the other fingers to land or to leave.
@@ -355,7 +362,7 @@ class PressDetector:
                 elif lifted[f]:                         # BLOCKED, now seen above the up threshold
                     finger.phase = Phase.IDLE
 
-        return self._emit(t, ups, downs)
+        return self._deliver(t, self._emit(t, ups, downs))
 
     def release_all(self, t: float) -> list[KeyEvent]:
         """Key-ups for every key held, now (at time t, seconds); fingers must lift to press again."""
@@ -369,7 +376,7 @@ class PressDetector:
                 finger.code, finger.release_due, finger.pending_code = None, None, None
                 finger.phase = Phase.BLOCKED
         self._last_t = max(self._last_t, float(t))
-        return self._emit(float(t), ups, [])
+        return self._deliver(float(t), self._emit(float(t), ups, []))
 
     # -- the pieces ----------------------------------------------------------------------------
 
@@ -446,7 +453,7 @@ class PressDetector:
         finger.phase = Phase.DOWN
         finger.code, finger.pending_code = finger.pending_code, None
         finger.down_t = t
-        downs.append((finger.code, hand, f, self._crossing_time(finger, t)))
+        downs.append((finger.code, hand, f, finger.touch_t))
 
     def _crossing_time(self, finger: _Finger, t: float) -> float:
         """When, between its last two samples, the fingertip crossed the down threshold (linear).
@@ -472,20 +479,39 @@ class PressDetector:
         else:
             finger.release_due = finger.down_t + self.cfg.min_dwell_s
 
-    def _emit(self, t: float, ups: list, downs: list) -> list[KeyEvent]:
-        """Order the frame's transitions and turn them into events, counting fingers per key."""
+    def _deliver(self, t: float, items: list[tuple[float, KeyEvent]]) -> list[KeyEvent]:
+        """Keep keys in the order they were struck.
+
+        items: this frame's (when it happened, event), in emission order. While a touch-down
+        waits to be decided (PENDING, CONFIRM), later events wait behind it: otherwise a key
+        struck a frame after it would be typed before it ("liquro" for "liquor"). When nothing
+        waits any more, what waited goes out in the order it happened (a key-down at its
+        touch-down, a key-up when it was seen), stamped with this frame's time.
+        """
+        if any(f.phase in (Phase.PENDING, Phase.CONFIRM) for hand in self._fingers for f in hand):
+            self._outbox.extend(items)
+            return []
+        if not self._outbox:
+            return [e for _, e in items]
+        queued = sorted(self._outbox + items, key=lambda item: item[0])     # stable
+        self._outbox = []
+        return [KeyEvent(e.code, e.down, t) for _, e in queued]
+
+    def _emit(self, t: float, ups: list, downs: list) -> list[tuple[float, KeyEvent]]:
+        """Order the frame's transitions and turn them into (when, event), counting fingers per
+        key. A key-down happened at its touch-down (crossing time), a key-up at t."""
         events = []
         # Releases first, modifiers last among them; then presses, modifiers first.
         for code, _, _ in sorted(ups, key=lambda u: (u[0] in MODIFIER_CODES, u[1], u[2])):
             count = self._held.get(code, 0) - 1
             if count <= 0:
                 self._held.pop(code, None)
-                events.append(KeyEvent(code, False, t))
+                events.append((t, KeyEvent(code, False, t)))
             else:
                 self._held[code] = count
-        for code, _, _, _ in sorted(downs, key=lambda d: (d[0] not in MODIFIER_CODES, d[3], d[1], d[2])):
+        for code, _, _, touch in sorted(downs, key=lambda d: (d[0] not in MODIFIER_CODES, d[3], d[1], d[2])):
             count = self._held.get(code, 0)
             self._held[code] = count + 1
             if count == 0:
-                events.append(KeyEvent(code, True, t))
+                events.append((min(touch, t), KeyEvent(code, True, t)))
         return events
