@@ -455,6 +455,46 @@ def test_release_all_lets_go_and_a_finger_still_down_does_not_press_again():
     assert detector.update(frame_time(5), *_with(0.4), ones) == [KeyEvent("KEY_J", True, frame_time(5))]
 
 
+def test_release_all_while_a_touch_down_waits_delivers_what_waited_then_releases_everything():
+    detector = PressDetector(LAYOUT)
+    ones = np.ones(2)
+    hidden = np.ones((2, 5))
+    hidden[RIGHT, THUMB] = 0.0
+    heights, keys = _frame()
+    detector.update(frame_time(0), heights, keys, ones, observed=hidden)
+    heights[RIGHT, THUMB] = 0.0005                    # the hidden thumb touches down: it waits
+    assert detector.update(frame_time(1), heights, keys, ones, observed=hidden) == []
+    assert detector.phase(RIGHT, THUMB) is Phase.CONFIRM
+    heights[RIGHT, THUMB] = 0.015                     # ...and leaves; meanwhile F is struck
+    heights[LEFT, INDEX] = 0.0005
+    assert detector.update(frame_time(2), heights, keys, ones, observed=hidden) == [
+        KeyEvent("KEY_F", True, frame_time(2))]
+    heights[RIGHT, THUMB] = 0.0005                    # the thumb again, while F is held
+    assert detector.update(frame_time(3), heights, keys, ones, observed=hidden) == []
+    # The service stops now: F's key-down is out already, F goes up, nothing stays held.
+    assert detector.release_all(frame_time(3)) == [KeyEvent("KEY_F", False, frame_time(3))]
+    assert detector.held_codes == ()
+    # The thumb's touch-down is decided in the next frame; F, struck then, goes out after it.
+    detector = PressDetector(LAYOUT)
+    heights, keys = _frame()
+    detector.update(frame_time(0), heights, keys, ones, observed=hidden)
+    heights[RIGHT, THUMB] = 0.0005
+    detector.update(frame_time(1), heights, keys, ones, observed=hidden)
+    heights[LEFT, INDEX] = 0.0005
+    assert detector.update(frame_time(2), heights, keys, ones, observed=hidden) == [
+        KeyEvent("KEY_SPACE", True, frame_time(2)), KeyEvent("KEY_F", True, frame_time(2))]
+    # Stopped while F waits behind the thumb: F was struck, so it is typed, then everything is
+    # released; the undecided thumb types nothing.
+    detector = PressDetector(LAYOUT)
+    heights, keys = _frame()
+    detector.update(frame_time(0), heights, keys, ones, observed=hidden)
+    heights[RIGHT, THUMB] = heights[LEFT, INDEX] = 0.0005
+    assert detector.update(frame_time(1), heights, keys, ones, observed=hidden) == []
+    assert detector.release_all(frame_time(1)) == [KeyEvent("KEY_F", True, frame_time(1)),
+                                                   KeyEvent("KEY_F", False, frame_time(1))]
+    assert detector.held_codes == ()
+
+
 def test_reset_forgets_held_keys_without_events():
     detector = PressDetector(LAYOUT)
     detector.update(0.0, *_with(15.0), np.ones(2))
