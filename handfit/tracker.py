@@ -115,7 +115,6 @@ class HandTrack:
         self.q_prev: np.ndarray | None = None
         self.scale = 1.0
         self.scale_frozen = False
-        self.scale_samples: list[float] = []
         self.frames = 0
         self.low = 0
 
@@ -147,13 +146,7 @@ class HandTrack:
 
         self.q_prev, self.q = self.q, q
         self.frames += 1
-        if not self.scale_frozen:
-            self.scale_samples.append(self.scale)
-        if self.frames >= self.cfg.scale_frames and not self.scale_frozen:
-            # The hand's size is what the frames of the window agree on, not the last frame's
-            # estimate: each frame's scale wanders by a per cent or two with the pose.
-            settled = self.scale_samples[len(self.scale_samples) // 3:]
-            self.scale = float(np.median(settled)) if settled else self.scale
+        if self.frames >= self.cfg.scale_frames:
             self.scale_frozen = True
         self.low = self.low + 1 if conf < self.cfg.confidence_lost else 0
         st.present = True
@@ -506,7 +499,7 @@ class _RemoteTrack:
                                      stdin=subprocess.DEVNULL, pass_fds=[child.fileno()])
         child.close()
         self.conn = Connection(parent.detach())
-        state = {k: getattr(local, k) for k in ("q", "q_prev", "scale", "scale_frozen", "scale_samples", "frames", "low", "_retry_turn")}
+        state = {k: getattr(local, k) for k in ("q", "q_prev", "scale", "scale_frozen", "frames", "low", "_retry_turn")}
         self.conn.send((local.label, local.model.side, local.model.shape.as_dict(), cfg, lm_cfg, pmf_cfg, seed, state))
         self._bg_sent = None
 
