@@ -5,7 +5,8 @@ Per iteration, at the current pose q (and hand scale s):
 2. model-to-data pairs: visible model samples -> nearest measurement, residual along the
    measurement's normal (point-to-plane converges in a few steps where point-to-point slides);
 3. data-to-model pairs: measurement samples -> nearest visible model vertex, residual along the
-   model normal (pulls in fingers the model has not yet reached);
+   normal of the facet around it that the measurement lies on (pulls in fingers the model has not
+   yet reached);
 4. priors, as residuals: a temporal prior towards the previous frame, the small finger twists
    towards zero, joint limits (soft, plus clamping), fingers that must not interpenetrate
    (neighbouring joint centres at least a finger's width apart) and, when the scale is
@@ -236,6 +237,11 @@ class LMSolver:
             # pulled out to the edge of the data, while the silhouette keeps pushing it in.
             # Normals from the model, not the data: depth noise makes data normals unreliable.
             nrm = N[idx]
+            # Data->model pairs are point-to-plane only: a measurement's nearest vertex is a few
+            # millimetres off along the surface by the mesh's sampling alone, and near the outline
+            # always inwards, which would shrink the hand.
+            # But a measurement far from the visible surface (a fingertip the model has curled
+            # out of sight) must pull along the surface too, or nothing brings the finger back.
             # A measurement lies on the surface between vertices: measured against its vertex's
             # tangent plane it would always look a little inside a convex surface (a finger's
             # sagitta between two vertices, ~0.2 mm), which shrinks the fitted hand by a few
@@ -254,11 +260,6 @@ class LMSolver:
                 d_surf = distance_to_triangles(data.points[pd], a, b, cc)
             d2m_tw = np.where(d_surf < c.d2m_plane_max_m, c.d2m_tangent_weight, 1.0)
             tw = np.sqrt(np.concatenate([np.full(n1, c.tangent_weight), d2m_tw]))
-            # Data->model pairs are point-to-plane only: a measurement's nearest vertex is a few
-            # millimetres off along the surface by the mesh's sampling alone, and near the outline
-            # always inwards, which would shrink the hand.
-            # But a measurement far from every visible vertex (a fingertip the model has curled
-            # out of sight) must pull along the surface too, or nothing brings the finger back.
             M = tw[:, None, None] * np.eye(3) + (1.0 - tw)[:, None, None] * nrm[:, :, None] * nrm[:, None, :]
             A = (M @ J).reshape(-1, n_par) / c.sigma_m                                  # (3p, n_par)
             e = np.einsum("nij,nj->ni", M, V[idx] - target) / c.sigma_m                 # (p, 3)
