@@ -117,6 +117,7 @@ class HandTrack:
         self.scale_frozen = False
         self.frames = 0
         self.low = 0
+        self._observed = np.ones(5)       # per finger, how well the last fit saw its tip
 
     # -- one frame --------------------------------------------------------------------------
     def update(self, data: HandData | None, K: np.ndarray) -> HandState:
@@ -155,7 +156,7 @@ class HandTrack:
         st.fingertips = scaled(self.model.fingertips(q), q, self.scale)
         st.confidence = conf
         st.age = self.frames
-        st.finger_observed = np.asarray(getattr(self, "_observed", np.ones(5)), dtype=float).copy()
+        st.finger_observed = np.array(self._observed, dtype=float)
         st.residual_m = self._residual
         st.iterations = it
         if self.low >= self.cfg.lost_frames:
@@ -375,7 +376,7 @@ class Tracker:
         background_threshold_m: how near the background skin may have been cut away with it
         (None: the observation's background_band_m). Returns [left state, right state]."""
         if background_threshold_m is None:
-            background_threshold_m = float(getattr(observation, "background_band_m", 0.007))
+            background_threshold_m = observation.background_band_m
         bg = None
         if background is not None:
             # The reference frame is static: prepare it (hole filling) once, not every frame.
