@@ -495,6 +495,33 @@ def test_release_all_while_a_touch_down_waits_delivers_what_waited_then_releases
     assert detector.held_codes == ()
 
 
+def test_a_wait_keeps_the_frame_order_of_what_waited_behind_it():
+    """Shift lifted and J struck in one frame: shift goes up first, J comes down unshifted,
+    whether or not a hidden thumb's touch-down was being decided meanwhile."""
+    def run(thumb_dips: bool):
+        detector = PressDetector(LAYOUT)
+        ones = np.ones(2)
+        hidden = np.ones((2, 5))
+        hidden[RIGHT, THUMB] = 0.0
+        codes = {c: i for i, c in enumerate(LAYOUT.CODES)}
+        heights, keys = _frame()
+        keys[LEFT, LITTLE] = codes["KEY_LEFTSHIFT"]
+        events = detector.update(frame_time(0), heights, keys, ones, observed=hidden)
+        heights[LEFT, LITTLE] = 0.0005                       # shift down
+        events += detector.update(frame_time(1), heights, keys, ones, observed=hidden)
+        events += detector.update(frame_time(2), heights, keys, ones, observed=hidden)
+        heights[LEFT, LITTLE] = 0.015                        # shift up and J down, one frame...
+        heights[RIGHT, INDEX] = 0.0005
+        heights[RIGHT, THUMB] = 0.0005 if thumb_dips else 0.015   # ...while the thumb may touch
+        events += detector.update(frame_time(3), heights, keys, ones, observed=hidden)
+        heights[RIGHT, INDEX] = 0.015
+        events += detector.update(frame_time(4), heights, keys, ones, observed=hidden)
+        return [(e.code, e.down) for e in events if e.code != "KEY_SPACE"]
+
+    assert run(thumb_dips=True) == run(thumb_dips=False) == [
+        ("KEY_LEFTSHIFT", True), ("KEY_LEFTSHIFT", False), ("KEY_J", True), ("KEY_J", False)]
+
+
 def test_reset_forgets_held_keys_without_events():
     detector = PressDetector(LAYOUT)
     detector.update(0.0, *_with(15.0), np.ones(2))

@@ -233,8 +233,8 @@ class PressDetector:
         self._held: dict[str, int] = {}   # code -> number of fingers holding it
         self._last_t = -math.inf
         # Events held back behind a touch-down still being decided (PENDING or CONFIRM), so that
-        # keys go out in the order they were struck: (when it happened, KeyEvent).
-        self._outbox: list[tuple[float, KeyEvent]] = []
+        # keys go out in the order they were struck: (sort key, KeyEvent), see _emit.
+        self._outbox: list[tuple[tuple[float, int], KeyEvent]] = []
 
     @property
     def held_codes(self) -> tuple[str, ...]:
@@ -268,7 +268,7 @@ class PressDetector:
                 raise ValueError(f"observed must have shape (2, 5) or be None, got {observed.shape}")
             seen = ~(observed < self.cfg.min_observed)      # NaN counts as seen
         t = float(t)
-        self._last_t = t
+        prev_t, self._last_t = self._last_t, t
         cfg = self.cfg
         ups: list[tuple[str, int, int]] = []
         downs: list[tuple[str, int, int, float]] = []   # code, hand, finger, crossing time
@@ -362,7 +362,7 @@ class PressDetector:
                 elif lifted[f]:                         # BLOCKED, now seen above the up threshold
                     finger.phase = Phase.IDLE
 
-        return self._deliver(t, self._emit(t, ups, downs))
+        return self._deliver(t, self._emit(t, ups, downs, prev_t))
 
     def release_all(self, t: float) -> list[KeyEvent]:
         """Key-ups for every key held, now (at time t, seconds); fingers must lift to press again."""
@@ -375,8 +375,9 @@ class PressDetector:
                     ups.append((finger.code, hand, f))
                 finger.code, finger.release_due, finger.pending_code = None, None, None
                 finger.phase = Phase.BLOCKED
+        prev_t = self._last_t
         self._last_t = max(self._last_t, float(t))
-        return self._deliver(float(t), self._emit(float(t), ups, []))
+        return self._deliver(float(t), self._emit(float(t), ups, [], prev_t))
 
     # -- the pieces ----------------------------------------------------------------------------
 
@@ -479,10 +480,10 @@ class PressDetector:
         else:
             finger.release_due = finger.down_t + self.cfg.min_dwell_s
 
-    def _deliver(self, t: float, items: list[tuple[float, KeyEvent]]) -> list[KeyEvent]:
+    def _deliver(self, t: float, items: list[tuple[tuple[float, int], KeyEvent]]) -> list[KeyEvent]:
         """Keep keys in the order they were struck.
 
-        items: this frame's (when it happened, event), in emission order. While a touch-down
+        items: this frame's (sort key, event), in emission order (see `_emit`). While a touch-down
         waits to be decided (PENDING, CONFIRM), later events wait behind it: otherwise a key
         struck a frame after it would be typed before it ("liquro" for "liquor"). When nothing
         waits any more, what waited goes out in the order it happened (a key-down at its
@@ -493,25 +494,29 @@ class PressDetector:
             return []
         if not self._outbox:
             return [e for _, e in items]
-        queued = sorted(self._outbox + items, key=lambda item: item[0])     # stable
+        queued = sorted(self._outbox + items, key=lambda item: item[0])
         self._outbox = []
         return [KeyEvent(e.code, e.down, t) for _, e in queued]
 
-    def _emit(self, t: float, ups: list, downs: list) -> list[tuple[float, KeyEvent]]:
-        """Order the frame's transitions and turn them into (when, event), counting fingers per
-        key. A key-down happened at its touch-down (crossing time), a key-up at t."""
+    def _emit(self, t: float, ups: list, downs: list, prev_t: float) -> list[tuple[tuple[float, int], KeyEvent]]:
+        """Order the frame's transitions and turn them into (sort key, event), counting fingers
+        per key. The key is (this frame's time, place in the frame), so that a frame's order
+        (releases before presses) survives a wait; a key-down decided after waiting (its
+        touch-down before the previous frame, prev_t) is keyed by its touch-down instead, so
+        that it goes out before what was struck after it."""
         events = []
         # Releases first, modifiers last among them; then presses, modifiers first.
         for code, _, _ in sorted(ups, key=lambda u: (u[0] in MODIFIER_CODES, u[1], u[2])):
             count = self._held.get(code, 0) - 1
             if count <= 0:
                 self._held.pop(code, None)
-                events.append((t, KeyEvent(code, False, t)))
+                events.append(((t, len(events)), KeyEvent(code, False, t)))
             else:
                 self._held[code] = count
         for code, _, _, touch in sorted(downs, key=lambda d: (d[0] not in MODIFIER_CODES, d[3], d[1], d[2])):
             count = self._held.get(code, 0)
             self._held[code] = count + 1
             if count == 0:
-                events.append((min(touch, t), KeyEvent(code, True, t)))
+                key = (touch, len(events)) if touch <= prev_t else (t, len(events))
+                events.append((key, KeyEvent(code, True, t)))
         return events
