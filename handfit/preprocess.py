@@ -37,6 +37,7 @@ from typing import Literal
 
 import cv2
 import numpy as np
+from scipy.spatial import cKDTree
 
 HandLabel = Literal["left", "right"]
 
@@ -95,6 +96,13 @@ class PreprocessConfig:
         implausible ones (the body's lower torso can be nearer than the hand, and is wide and cut
         by the border; stray fragments are thin).
     min_hand_pixels: regions smaller than this (before and after the forearm cut) are not hands.
+    attach_distance_m: a region that is not one of the hands but comes this close (3D, nearest
+        points) to one is a part of a hand: a thumb or finger in front of (or behind) the palm is
+        cut off by the depth jump at its outline, and, dropped, would leave the fitter with no
+        data for it (the fingertip then goes where the model guesses).
+    attach_margin_m: such a part joins its nearest hand only if the other hand is at least this
+        much farther away; else (two thumbs side by side over the space bar) it is passed on as
+        `Observation.loose` for the tracker, whose fitted hands know whose finger it is.
     max_hands: at most this many hands per frame (1 or 2).
     split_width_m: a single region wider than this in x (camera frame) holds two touching hands
         and is split in two.
@@ -131,6 +139,8 @@ class PreprocessConfig:
     palm_radius_max_m: float = 0.055
     border_max_pixels: int = 30
     min_hand_pixels: int = 800
+    attach_distance_m: float = 0.04
+    attach_margin_m: float = 0.015
     max_hands: int = 2
     split_width_m: float = 0.17
     track_gate_m: float = 0.15
@@ -216,6 +226,9 @@ class Observation:
     background_band_m: skin nearer the reference frame than this may have been cut away with it
         (the threshold in force plus PreprocessConfig.observable_margin_m): the fitter expects no
         measurement there.
+    loose_points: (m, 3) float64 camera frame, loose_pixels: (m, 2) int64: parts of a hand that
+        are not connected to either hand region and lie near both (PreprocessConfig.
+        attach_margin_m); they are in depth_filtered too.
     """
 
     hands: list[HandObservation]
@@ -223,6 +236,8 @@ class Observation:
     K: np.ndarray
     mode: Literal["background", "nearest"] = "background"
     background_band_m: float = 0.007
+    loose_points: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    loose_pixels: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), np.int64))
 
     def hand(self, label: HandLabel) -> HandObservation | None:
         """The hand with this label, or None."""
@@ -402,9 +417,12 @@ class Preprocessor:
 
         # 5. At most two hands, forearms cut, split if touching, matched to the tracks.
         cut = cfg.forearm_cut == "always" or cfg.forearm_cut == mode
+        fragments = [r for r in regions if r.z.size < cfg.min_hand_pixels]
+        regions = [r for r in regions if r.z.size >= cfg.min_hand_pixels]
         if mode == "background":
             regions.sort(key=lambda r: -r.z.size)
             limit = cfg.max_hands
+            fragments += regions[limit:]
             regions = [self._cut_forearm(r, K)[0] if cut else r for r in regions[:limit]]
         else:
             # Plausible hands first, then the nearest (see PreprocessConfig.palm_radius_min_m).
@@ -421,46 +439,59 @@ class Preprocessor:
             limit = min(cfg.max_hands, cfg.nearest_max_hands)
             regions = [item[3] for item in ranked[:limit]]
         regions = [r for r in regions if r.z.size >= cfg.min_hand_pixels]
+        regions, loose = self._attach(regions, fragments)
         if limit == 2 and len(regions) == 1:
             regions = self._split(regions[0], K)
         labelled = self._track(regions, K)
 
-        # 6. The Gaussian per hand, 7. back-projection.
-        h, w = depth.shape
-        depth_filtered = np.zeros((h, w), np.float32)
+        # 6. The Gaussian per hand (and per loose part), 7. back-projection.
+        depth_filtered = np.zeros(depth.shape, np.float32)
         hands = []
         for region, track_id, label in labelled:
-            mask = np.zeros((h, w), bool)
-            mask[region.v, region.u] = True
-            v0, v1 = int(region.v.min()), int(region.v.max()) + 1
-            u0, u1 = int(region.u.min()), int(region.u.max()) + 1
-            # A one-pixel margin so the crop's border does not change the 3x3 window.
-            a0, a1, b0, b1 = max(v0 - 1, 0), min(v1 + 1, h), max(u0 - 1, 0), min(u1 + 1, w)
-            crop = normalized_gaussian(depth[a0:a1, b0:b1], mask[a0:a1, b0:b1], cfg.gaussian_sigma_px)
-            depth_filtered[a0:a1, b0:b1][mask[a0:a1, b0:b1]] = crop[mask[a0:a1, b0:b1]]
-            keep = (region.u % cfg.stride == 0) & (region.v % cfg.stride == 0)
-            u, v = region.u[keep], region.v[keep]
-            points = back_project(u, v, depth_filtered[v, u], K)
-            hands.append(HandObservation(label=label, points=points,
-                                         pixels=np.stack([u, v], axis=1).astype(np.int64), mask=mask,
-                                         bbox=(u0, v0, u1 - u0, v1 - v0), track_id=track_id))
+            points, pixels, mask, bbox = self._filter(region, depth, depth_filtered, K)
+            hands.append(HandObservation(label=label, points=points, pixels=pixels, mask=mask, bbox=bbox,
+                                         track_id=track_id))
         hands.sort(key=lambda hnd: 0 if hnd.label == "left" else 1)
+        loose_parts = [self._filter(r, depth, depth_filtered, K)[:2] for r in loose]
         threshold = cfg.weak_threshold_m if cfg.weak_window_px > 0 else cfg.background_threshold_m
-        return Observation(hands=hands, depth_filtered=depth_filtered, K=K, mode=mode,
-                           background_band_m=threshold + cfg.observable_margin_m)
+        obs = Observation(hands=hands, depth_filtered=depth_filtered, K=K, mode=mode,
+                          background_band_m=threshold + cfg.observable_margin_m)
+        if loose_parts:
+            obs.loose_points = np.concatenate([p for p, _ in loose_parts])
+            obs.loose_pixels = np.concatenate([u for _, u in loose_parts])
+        return obs
+
+    def _filter(self, region: _Region, depth: np.ndarray, depth_filtered: np.ndarray, K: np.ndarray):
+        """The paper's Gaussian on one region's pixels, written into depth_filtered (H, W), and the
+        region's back-projected points: returns (points (n, 3), pixels (n, 2) int64 (u, v),
+        mask (H, W) bool, bbox (u0, v0, width, height))."""
+        cfg = self.cfg
+        h, w = depth.shape
+        mask = np.zeros((h, w), bool)
+        mask[region.v, region.u] = True
+        v0, v1 = int(region.v.min()), int(region.v.max()) + 1
+        u0, u1 = int(region.u.min()), int(region.u.max()) + 1
+        # A one-pixel margin so the crop's border does not change the 3x3 window.
+        a0, a1, b0, b1 = max(v0 - 1, 0), min(v1 + 1, h), max(u0 - 1, 0), min(u1 + 1, w)
+        crop = normalized_gaussian(depth[a0:a1, b0:b1], mask[a0:a1, b0:b1], cfg.gaussian_sigma_px)
+        depth_filtered[a0:a1, b0:b1][mask[a0:a1, b0:b1]] = crop[mask[a0:a1, b0:b1]]
+        keep = (region.u % cfg.stride == 0) & (region.v % cfg.stride == 0)
+        u, v = region.u[keep], region.v[keep]
+        points = back_project(u, v, depth_filtered[v, u], K)
+        return points, np.stack([u, v], axis=1).astype(np.int64), mask, (u0, v0, u1 - u0, v1 - v0)
 
     # ----------------------------------------------------------------------------------------
     def _regions(self, depth: np.ndarray, fg: np.ndarray, offset: tuple[int, int]) -> list[_Region]:
         """The 4-connected regions of fg.
 
         depth, fg: (h, w) crops of the frame whose top-left pixel is offset = (v0, u0).
-        Returns regions of at least speckle_min_pixels (smaller ones are speckle) and at least
-        min_hand_pixels (smaller ones cannot be hands), in full-frame pixel coordinates.
+        Returns regions of at least speckle_min_pixels (smaller ones are speckle), in full-frame
+        pixel coordinates; those under min_hand_pixels can only be parts of a hand (see _attach).
         """
         cfg = self.cfg
         n, labels, stats, _ = cv2.connectedComponentsWithStats(fg.astype(np.uint8), connectivity=4)
         regions = []
-        smallest = max(cfg.speckle_min_pixels, cfg.min_hand_pixels, 1)
+        smallest = max(cfg.speckle_min_pixels, 1)
         for k in np.flatnonzero(stats[:, cv2.CC_STAT_AREA] >= smallest):
             if k == 0:
                 continue  # the background label
@@ -470,6 +501,39 @@ class Preprocessor:
             vv, uu = vv + y0, uu + x0
             regions.append(_Region(vv + offset[0], uu + offset[1], depth[vv, uu]))
         return regions
+
+    def _attach(self, hands: list[_Region], fragments: list[_Region]) -> tuple[list[_Region], list[_Region]]:
+        """(hands, loose): each hand joined by the fragments that belong to it (see
+        PreprocessConfig.attach_distance_m and attach_margin_m), and the fragments near both.
+
+        Fragments are compared on every 4th point of each hand (a hand has thousands; the
+        distance is needed to a centimetre, not to a pixel).
+        """
+        cfg = self.cfg
+        if not hands or not fragments or cfg.attach_distance_m <= 0:
+            return hands, []
+        trees = [cKDTree(h.xyz[::4]) for h in hands]
+        joined: list[list[_Region]] = [[h] for h in hands]
+        loose = []
+        for frag in fragments:
+            d = np.array([t.query(frag.xyz[::4], distance_upper_bound=cfg.attach_distance_m + cfg.attach_margin_m)[0].min()
+                          for t in trees])
+            order = np.argsort(d)
+            if d[order[0]] > cfg.attach_distance_m:
+                continue                                  # not a part of either hand
+            if len(d) > 1 and d[order[1]] - d[order[0]] < cfg.attach_margin_m:
+                loose.append(frag)
+            else:
+                joined[int(order[0])].append(frag)
+        out = []
+        for parts in joined:
+            if len(parts) == 1:
+                out.append(parts[0])
+                continue
+            merged = _Region(*(np.concatenate([getattr(p, a) for p in parts]) for a in ("v", "u", "z")))
+            merged.xyz = np.concatenate([p.xyz for p in parts])
+            out.append(merged)
+        return out, loose
 
     def _cut_forearm(self, region: _Region, K: np.ndarray, cut: bool = True) -> tuple[_Region, float]:
         """The region without the forearm, and its palm radius in metres.

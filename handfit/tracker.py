@@ -344,16 +344,21 @@ class Tracker:
         except Exception:
             pass
 
-    def _assign_by_model(self, hands: dict) -> dict:
+    def _assign_by_model(self, hands: dict, loose: tuple[np.ndarray, np.ndarray] | None = None) -> dict:
         """Give each measurement to the hand whose last fitted skin is nearer.
 
         Two hands that touch (thumbs together over the space bar) come out of preprocessing as
         one region split by position, which hands a thumb to the wrong side; the fitted models
-        know better. points/pixels: {"left": ((n, 3), (n, 2)), "right": ...}.
+        know better. Loose parts (a thumb cut off from both hands by its outline, near both:
+        Observation.loose_points) are decided the same way, and dropped when within reach of
+        neither skin. hands: {"left": (points (n, 3), pixels (n, 2)), "right": ...}; loose:
+        (points (m, 3), pixels (m, 2)) or None.
         """
-        P = np.concatenate([hands[h][0] for h in HANDS])
-        U = np.concatenate([hands[h][1] for h in HANDS])
-        to_right = np.concatenate([np.zeros(len(hands["left"][0]), bool), np.ones(len(hands["right"][0]), bool)])
+        loose = loose if loose is not None else (np.zeros((0, 3)), np.zeros((0, 2), np.int64))
+        P = np.concatenate([hands[h][0] for h in HANDS] + [loose[0]])
+        U = np.concatenate([hands[h][1] for h in HANDS] + [loose[1]])
+        n_left, n_right = len(hands["left"][0]), len(hands["right"][0])
+        to_right = np.concatenate([np.zeros(n_left, bool), np.ones(n_right, bool), np.zeros(len(loose[0]), bool)])
         skins = []
         for h in HANDS:
             t = self.tracks[h]
@@ -367,7 +372,10 @@ class Tracker:
         if len(both):
             d = [cKDTree(V).query(P[both])[0] for V in skins]
             to_right[both] = d[1] < d[0]
-        return {"left": (P[~to_right], U[~to_right]), "right": (P[to_right], U[to_right])}
+        keep = np.ones(len(P), bool)
+        keep[n_left + n_right:] = inside[0][n_left + n_right:] | inside[1][n_left + n_right:]
+        left, right = keep & ~to_right, keep & to_right
+        return {"left": (P[left], U[left]), "right": (P[right], U[right])}
 
     def update(self, observation, background: np.ndarray | None = None,
                background_threshold_m: float | None = None) -> list[HandState]:
@@ -390,7 +398,7 @@ class Tracker:
         sil = Silhouette.from_mask(fg) if fg.any() else None
         hands = {h.label: (h.points, h.pixels) for h in observation.hands if h.label in per_label}
         if len(hands) == 2 and all(self.tracks[h].q is not None for h in HANDS):
-            hands = self._assign_by_model(hands)
+            hands = self._assign_by_model(hands, (observation.loose_points, observation.loose_pixels))
         hands = {k: v for k, v in hands.items() if len(v[0]) >= self.cfg.min_points}
         remote = self._remote
         if remote is None and self.cfg.workers >= 2 and len(hands) == 2:

@@ -131,6 +131,23 @@ def test_speckle_is_removed_but_small_regions_above_it_are_kept():
     assert obs.depth_filtered[15:30, 15:30].max() == 0
 
 
+def test_a_thumb_cut_off_by_a_depth_jump_stays_with_its_hand():
+    # Two hands, a "thumb" 3 cm behind the right one that touches it in the image (the depth
+    # jump at its outline disconnects it), and a stray blob of the same size far from both.
+    depth, bg = scene([(80, 120, 36), (220, 120, 36)])
+    thumb, _ = scene([(265, 120, 12)], z=HAND_Z + 0.03)
+    stray, _ = scene([(160, 30, 12)], z=HAND_Z)
+    depth = np.minimum(depth, np.minimum(thumb, stray))
+    obs = Preprocessor(PreprocessConfig(stride=1)).process(depth, K, bg)
+    left, right = obs.hands
+    assert right.mask[115:125, 262:270].all()             # the thumb is part of the right hand
+    assert not left.mask[:, 240:].any()
+    assert not (left.mask | right.mask)[20:40, 150:170].any()   # the stray blob joins no hand
+    default = PreprocessConfig(stride=1)
+    off = Preprocessor(dataclasses.replace(default, attach_distance_m=0.0)).process(depth, K, bg)
+    assert not off.hands[1].mask[115:125, 262:270].any()    # without attaching it is lost
+
+
 def test_flying_pixels_at_the_rim_and_spikes_are_removed():
     depth, bg = scene([(160, 120, 40)], noise=0.0)
     vv, uu = np.mgrid[0:H, 0:W]
