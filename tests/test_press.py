@@ -350,11 +350,31 @@ def struck_order_kept():
                       [(6, "KEY_J", "down"), (6, "KEY_F", "down"), (7, "KEY_F", "up"), (8, "KEY_J", "up")])
 
 
+def neighbour_dragged_down():
+    s = Scene(30)
+    # 1. J struck; the right middle is dragged to 3 mm in the same frame, more slowly.
+    s.move(RIGHT, INDEX, 3, [15.0, 0.5, 0.4, 0.5, 12.0])
+    s.move(RIGHT, MIDDLE, 3, [15.0, 3.0, 3.0, 3.5, 15.0])
+    # 2. J struck again; the right ring follows it to the desk one frame later.
+    s.move(RIGHT, INDEX, 11, [15.0, 0.5, 0.4, 0.5, 12.0])
+    s.move(RIGHT, RING, 12, [15.0, 2.0, 2.0, 15.0])
+    # 3. J, and F with the other hand in the same frame; K four frames (133 ms) after J.
+    s.move(RIGHT, INDEX, 19, [15.0, 0.5, 0.5, 0.5, 12.0])
+    s.move(LEFT, INDEX, 19, [15.0, 0.5, 0.5, 0.5, 12.0])
+    s.move(RIGHT, MIDDLE, 23, [15.0, 0.5, 0.5, 12.0])
+    return s.document("neighbour_dragged_down", "A neighbour of a striking finger reaches the desk in the "
+                      "same frame (more slowly) or one frame later: only the strike presses. The other "
+                      "hand in the same frame, and the same hand 133 ms later, press.",
+                      [(4, "KEY_J", "down"), (7, "KEY_J", "up"), (12, "KEY_J", "down"), (15, "KEY_J", "up"),
+                       (20, "KEY_F", "down"), (20, "KEY_J", "down"), (23, "KEY_F", "up"), (23, "KEY_J", "up"),
+                       (24, "KEY_K", "down"), (26, "KEY_K", "up")])
+
+
 SCENARIOS = [single_touch, hold, double_tap, bounce, resting_hand_together, resting_hand_slow,
              rest_after_press, hand_down_staggered, typing_neighbours_near, settle_vs_gentle_strike, typist_like,
              hover, shift_held, shift_same_frame, low_confidence, confidence_drop,
              hysteresis, glitch, tracking_lost, no_key, two_thumbs_space, unseen_thumb,
-             struck_order_kept]
+             struck_order_kept, neighbour_dragged_down]
 
 
 # -- golden files ----------------------------------------------------------------------------------

@@ -124,6 +124,10 @@ class PressConfig:
     max_height_jump_m: a height change larger than this between two consecutive tracked frames is
         a tracking glitch, ignored (30 mm in one frame is 0.9 m/s, faster than fingers move
         vertically while typing).
+    sympathy_window_s: one hand strikes one key within this time; a second touch-down of the
+        same hand within it is a neighbour dragged down with the striking finger, not a press
+        (0.04 s: the same frame or the next at 30 fps; a typist's fastest successions of two
+        keys of one hand take 0.1 s and more). 0 turns it off.
     warmup_s: a hand that has just come into view (or been found again) types nothing for this
         long, its confidence ramping up (applied by the pipeline, which sees the tracks start):
         the fitter's fingers settle over a new track's first frames.
@@ -144,6 +148,7 @@ class PressConfig:
     rest_near_height_m: float = 0.008
     rest_window_s: float = 0.1
     max_height_jump_m: float = 0.03
+    sympathy_window_s: float = 0.04
     lost_grace_s: float = 0.05
     warmup_s: float = 0.5
     min_observed: float = 0.5
@@ -159,7 +164,8 @@ class PressConfig:
                 raise ValueError(f"{f.name} must be a finite number, got {value!r}")
             if value < 0 or (value == 0 and f.name not in ("min_dwell_s", "debounce_s", "min_confidence",
                                                             "min_down_velocity_mps", "lost_grace_s",
-                                                            "rest_window_s", "warmup_s", "min_observed")):
+                                                            "rest_window_s", "warmup_s", "min_observed",
+                                                            "sympathy_window_s")):
                 raise ValueError(f"{f.name} must be > 0, got {value!r}")
         if self.up_height_m <= self.down_height_m:
             raise ValueError(f"up_height_m ({self.up_height_m}) must exceed down_height_m ({self.down_height_m}): "
@@ -313,7 +319,13 @@ class PressDetector:
                         finger.phase = Phase.BLOCKED
             self._resting[hand] = resting
 
-            # 5. Each finger's transition.
+            # 5. This frame's strikes: one finger of a hand at a time (see _sympathetic).
+            strikes = {f: self._strike_speed(fingers[f], t, resting, int(key_index[hand, f]))
+                       for f in range(N_FINGERS)
+                       if fingers[f].phase is Phase.IDLE and kinds[f] == _TRACKED and contact[f]}
+            strikes = self._sympathetic(fingers, t, strikes, heights[hand], seen[hand])
+
+            # 6. Each finger's transition.
             for f, finger in enumerate(fingers):
                 kind = kinds[f]
                 if kind == _GLITCH:
@@ -345,7 +357,7 @@ class PressDetector:
                         self._press(finger, hand, f, t, downs)
                 elif finger.phase is Phase.IDLE:
                     if contact[f]:
-                        if self._strikes(finger, t, resting, int(key_index[hand, f])):
+                        if strikes.get(f) is not None:
                             finger.pending_code = self.codes[int(key_index[hand, f])]
                             finger.last_press_t = t
                             finger.touch_t = self._crossing_time(finger, t)
@@ -426,13 +438,41 @@ class PressDetector:
         finger.last_h, finger.last_t = h, t
         return _TRACKED
 
-    def _strikes(self, finger: _Finger, t: float, resting: bool, key: int) -> bool:
-        """Is this touch-down a key press? (The hand's confidence was checked before.)"""
+    def _sympathetic(self, fingers: list[_Finger], t: float, strikes: dict, heights: np.ndarray,
+                     seen: np.ndarray) -> dict:
+        """This frame's strikes of one hand without those that only follow another finger.
+
+        strikes: {finger: its strike speed (m/s), or None for a touch-down that is no strike}.
+        When a finger strikes, its neighbours are dragged part of the way down with it (tendons
+        and skin are shared), and the fitter, seeing the striking finger's data beside them,
+        puts them lower still: they reach the desk in the same frame or the next. One hand
+        does not strike two keys within `sympathy_window_s` (the fastest same-hand successions
+        of typists are several times that), so of the strikes in that window only the first is
+        a press, and of those in one frame the fastest (the lowest on a tie); the others are no
+        strikes (None).
+        """
+        window = self.cfg.sympathy_window_s
+        live = {f: v for f, v in strikes.items() if v is not None}
+        if window <= 0 or not live:
+            return strikes
+        out = dict(strikes)
+        struck_before = any(g.phase in (Phase.DOWN, Phase.PENDING, Phase.CONFIRM)
+                            and t - window - _TIME_EPS_S <= g.last_press_t < t - _TIME_EPS_S
+                            for g in fingers)
+        first = None if struck_before else max(live, key=lambda f: (bool(seen[f]), live[f], -heights[f]))
+        for f in live:
+            if f != first:
+                out[f] = None
+        return out
+
+    def _strike_speed(self, finger: _Finger, t: float, resting: bool, key: int) -> float | None:
+        """The speed (m/s, downwards) of this touch-down if it is a key press, else None (the
+        hand's confidence was checked before)."""
         cfg = self.cfg
         if resting or key < 0:
-            return False
+            return None
         if t - finger.last_press_t < cfg.debounce_s - _TIME_EPS_S:
-            return False
+            return None
         # A strike comes from a lift: within the window the fingertip was above the up threshold
         # (a finger hovering in the hysteresis band, or settling, never was), and it came down
         # from there fast enough. The first condition is what makes noise harmless: a finger
@@ -441,13 +481,13 @@ class PressDetector:
         t_now, h_now, v_now = finger.history[-1]
         lifted = [(tj, hj) for tj, hj, _ in finger.history if tj < t_now - _TIME_EPS_S and hj > cfg.up_height_m]
         if not lifted:
-            return False
+            return None
         given = [-vj for _, _, vj in finger.history if math.isfinite(vj)]
         if math.isfinite(v_now):
             speed = max(given)
         else:
             speed = max((hj - h_now) / (t_now - tj) for tj, hj in lifted)
-        return speed >= cfg.min_down_velocity_mps
+        return speed if speed >= cfg.min_down_velocity_mps else None
 
     def _press(self, finger: _Finger, hand: int, f: int, t: float, downs: list) -> None:
         """The finger's touch-down becomes a key-down now (its key is the one at touch-down)."""
