@@ -30,7 +30,9 @@ FPS = 30.0
 HOVER_MM = 15.0
 # The goldens are written for hands hovering 10-20 mm, with thresholds to match; they carry this
 # configuration in their file so that tuning the defaults to the virtual typist leaves them be.
-WIDE = {"down_height_m": 0.004, "up_height_m": 0.008, "rest_near_height_m": 0.012}
+# They were written for key-downs in the touch-down frame (aim_s = 0); test_golden_with_aim runs
+# them with the default aim as well, and the aim_* goldens test the aim itself.
+WIDE = {"down_height_m": 0.004, "up_height_m": 0.008, "rest_near_height_m": 0.012, "aim_s": 0.0}
 HOME_KEYS = [["KEY_SPACE", "KEY_F", "KEY_D", "KEY_S", "KEY_A"],
              ["KEY_SPACE", "KEY_J", "KEY_K", "KEY_L", "KEY_SEMICOLON"]]
 LEFT, RIGHT = 0, 1
@@ -213,9 +215,9 @@ def typist_like():
                              12.0, 16.0, 14.0, 13.0])
     return s.document("typist_like", "The default thresholds on hands hovering as the virtual typist's "
                       "(10-16 mm), with the tracker's few millimetres of height error: a strike, and a "
-                      "double letter whose lift between the presses is 12 mm, give two presses; the "
-                      "hovering fingers give none.",
-                      [(5, "KEY_J", "down"), (9, "KEY_J", "up"), (11, "KEY_J", "down"), (15, "KEY_J", "up")],
+                      "double letter whose lift between the presses is 12 mm, give two presses (each "
+                      "a frame after its touch-down: aim_s); the hovering fingers give none.",
+                      [(6, "KEY_J", "down"), (9, "KEY_J", "up"), (12, "KEY_J", "down"), (15, "KEY_J", "up")],
                       config={})
 
 
@@ -370,11 +372,29 @@ def neighbour_dragged_down():
                        (24, "KEY_K", "down"), (26, "KEY_K", "up")])
 
 
+def aim_slides_onto_its_key():
+    s = Scene(10)
+    # Right index strikes K from over J: in its touch-down frame the fingertip is still over J.
+    s.move(RIGHT, INDEX, 3, [15.0, 0.5, 0.4, 0.5, 12.0])
+    for k in range(5, 8):
+        s.keys[k][RIGHT][INDEX] = "KEY_K"
+    return s.document("aim_slides_onto_its_key", "A strike lands on the edge of J and settles on K in the "
+                      "next frame: the key-down waits that frame (aim_s) and K is typed.",
+                      [(5, "KEY_K", "down"), (7, "KEY_K", "up")], config={})
+
+
+def aim_quick_tap():
+    s = Scene(10).move(RIGHT, INDEX, 3, [15.0, 0.5, 12.0])
+    return s.document("aim_quick_tap", "A tap of one frame, lifted before the aim's frame is over: J is "
+                      "pressed when it lifts and released once the minimum dwell has passed.",
+                      [(5, "KEY_J", "down"), (6, "KEY_J", "up")], config={})
+
+
 SCENARIOS = [single_touch, hold, double_tap, bounce, resting_hand_together, resting_hand_slow,
              rest_after_press, hand_down_staggered, typing_neighbours_near, settle_vs_gentle_strike, typist_like,
              hover, shift_held, shift_same_frame, low_confidence, confidence_drop,
              hysteresis, glitch, tracking_lost, no_key, two_thumbs_space, unseen_thumb,
-             struck_order_kept, neighbour_dragged_down]
+             struck_order_kept, neighbour_dragged_down, aim_slides_onto_its_key, aim_quick_tap]
 
 
 # -- golden files ----------------------------------------------------------------------------------
@@ -429,6 +449,19 @@ def test_golden_sequence(scenario):
 
 
 @pytest.mark.parametrize("scenario", SCENARIOS, ids=[s.__name__ for s in SCENARIOS])
+def test_golden_with_aim(scenario):
+    """With the default aim the same keys go down and up in the same order, each key-down at
+    most one frame after the golden's (the wait for the fingertip to settle on its key)."""
+    doc = load_golden(scenario.__name__)
+    default_aim = PressConfig().aim_s
+    events = _as_tuples(run_golden(doc, PressConfig(**dict(doc["config"], aim_s=default_aim))))
+    expected = [(e["frame"], e["code"], e["down"]) for e in doc["expected"]]
+    assert [e[1:] for e in events] == [e[1:] for e in expected], doc["description"]
+    for (frame, code, down), (want, _, _) in zip(events, expected):
+        assert want <= frame <= want + 1, (code, down)
+
+
+@pytest.mark.parametrize("scenario", SCENARIOS, ids=[s.__name__ for s in SCENARIOS])
 def test_golden_file_matches_its_scenario(scenario):
     """The files are not edited by hand nor left behind when a scenario changes."""
     path = GOLDEN / f"{scenario.__name__}.json"
@@ -466,13 +499,18 @@ def test_release_all_lets_go_and_a_finger_still_down_does_not_press_again():
     detector = PressDetector(LAYOUT)
     ones = np.ones(2)
     assert detector.update(frame_time(0), *_with(15.0), ones) == []
-    assert detector.update(frame_time(1), *_with(0.5), ones) == [KeyEvent("KEY_J", True, frame_time(1))]
+    assert detector.update(frame_time(1), *_with(0.5), ones) == []        # struck: aims a frame
+    assert detector.update(frame_time(2), *_with(0.5), ones) == [KeyEvent("KEY_J", True, frame_time(2))]
     assert detector.held_codes == ("KEY_J",)
-    assert detector.release_all(frame_time(2)) == [KeyEvent("KEY_J", False, frame_time(2))]
-    assert detector.release_all(frame_time(2)) == []                      # twice is harmless
-    assert detector.update(frame_time(3), *_with(0.4), ones) == []        # still on the desk
-    assert detector.update(frame_time(4), *_with(12.0), ones) == []
-    assert detector.update(frame_time(5), *_with(0.4), ones) == [KeyEvent("KEY_J", True, frame_time(5))]
+    assert detector.release_all(frame_time(3)) == [KeyEvent("KEY_J", False, frame_time(3))]
+    assert detector.release_all(frame_time(3)) == []                      # twice is harmless
+    assert detector.update(frame_time(4), *_with(0.4), ones) == []        # still on the desk
+    assert detector.update(frame_time(5), *_with(12.0), ones) == []
+    assert detector.update(frame_time(6), *_with(0.4), ones) == []
+    # Stopped while a seen strike aims: it was struck, so it is typed, and released.
+    assert detector.release_all(frame_time(7)) == [KeyEvent("KEY_J", True, frame_time(7)),
+                                                   KeyEvent("KEY_J", False, frame_time(7))]
+    assert detector.held_codes == ()
 
 
 def test_release_all_while_a_touch_down_waits_delivers_what_waited_then_releases_everything():
@@ -487,12 +525,13 @@ def test_release_all_while_a_touch_down_waits_delivers_what_waited_then_releases
     assert detector.phase(RIGHT, THUMB) is Phase.CONFIRM
     heights[RIGHT, THUMB] = 0.015                     # ...and leaves; meanwhile F is struck
     heights[LEFT, INDEX] = 0.0005
-    assert detector.update(frame_time(2), heights, keys, ones, observed=hidden) == [
-        KeyEvent("KEY_F", True, frame_time(2))]
+    assert detector.update(frame_time(2), heights, keys, ones, observed=hidden) == []   # F aims
+    assert detector.update(frame_time(3), heights, keys, ones, observed=hidden) == [
+        KeyEvent("KEY_F", True, frame_time(3))]
     heights[RIGHT, THUMB] = 0.0005                    # the thumb again, while F is held
-    assert detector.update(frame_time(3), heights, keys, ones, observed=hidden) == []
+    assert detector.update(frame_time(4), heights, keys, ones, observed=hidden) == []
     # The service stops now: F's key-down is out already, F goes up, nothing stays held.
-    assert detector.release_all(frame_time(3)) == [KeyEvent("KEY_F", False, frame_time(3))]
+    assert detector.release_all(frame_time(4)) == [KeyEvent("KEY_F", False, frame_time(4))]
     assert detector.held_codes == ()
     # The thumb's touch-down is decided in the next frame; F, struck then, goes out after it.
     detector = PressDetector(LAYOUT)
@@ -501,10 +540,11 @@ def test_release_all_while_a_touch_down_waits_delivers_what_waited_then_releases
     heights[RIGHT, THUMB] = 0.0005
     detector.update(frame_time(1), heights, keys, ones, observed=hidden)
     heights[LEFT, INDEX] = 0.0005
-    assert detector.update(frame_time(2), heights, keys, ones, observed=hidden) == [
-        KeyEvent("KEY_SPACE", True, frame_time(2)), KeyEvent("KEY_F", True, frame_time(2))]
-    # Stopped while F waits behind the thumb: F was struck, so it is typed, then everything is
-    # released; the undecided thumb types nothing.
+    assert detector.update(frame_time(2), heights, keys, ones, observed=hidden) == []   # F aims
+    assert detector.update(frame_time(3), heights, keys, ones, observed=hidden) == [
+        KeyEvent("KEY_SPACE", True, frame_time(3)), KeyEvent("KEY_F", True, frame_time(3))]
+    # Stopped while F aims and the thumb is undecided: F was struck and seen, so it is typed,
+    # then everything is released; the undecided thumb types nothing.
     detector = PressDetector(LAYOUT)
     heights, keys = _frame()
     detector.update(frame_time(0), heights, keys, ones, observed=hidden)
@@ -536,6 +576,7 @@ def test_a_wait_keeps_the_frame_order_of_what_waited_behind_it():
         events += detector.update(frame_time(3), heights, keys, ones, observed=hidden)
         heights[RIGHT, INDEX] = 0.015
         events += detector.update(frame_time(4), heights, keys, ones, observed=hidden)
+        events += detector.update(frame_time(5), heights, keys, ones, observed=hidden)
         return [(e.code, e.down) for e in events if e.code != "KEY_SPACE"]
 
     assert run(thumb_dips=True) == run(thumb_dips=False) == [
@@ -578,7 +619,7 @@ def test_a_finger_first_seen_on_the_desk_does_not_press():
 
 
 def test_a_short_contact_is_held_for_the_minimum_dwell():
-    cfg = PressConfig(min_dwell_s=0.05, debounce_s=0.08)
+    cfg = PressConfig(min_dwell_s=0.05, debounce_s=0.08, aim_s=0.0)
     detector = PressDetector(LAYOUT, cfg)
     ones = np.ones(2)
     detector.update(0.00, *_with(15.0), ones)
@@ -674,7 +715,7 @@ def test_from_fingertips_through_the_key_plane():
         tips[1, 1] = _layout_points_to_cam(cam2plane, plane2layout, j, height_mm / 1000.0)[0]
         touch = key_plane.touches(tips)
         events += detector.update(frame_time(k), touch.height, touch.key_index, np.ones(2))
-    assert _as_tuples(events) == [(3, "KEY_J", True), (5, "KEY_J", False)]
+    assert _as_tuples(events) == [(4, "KEY_J", True), (5, "KEY_J", False)]   # aimed: a frame late
 
 
 # -- the regeneration helper (never overwrites silently) ------------------------------------------

@@ -3,8 +3,10 @@
 One small state machine per finger (hand 0 = left, 1 = right; fingers 0..4 = thumb..little):
 
     IDLE ──(below down_height_m, a strike, hand confident, hand not resting, not within
-            debounce_s of this finger's last press, over a key)──▶ DOWN                [key-down]
+            debounce_s of this finger's last press, over a key, the first of its hand within
+            sympathy_window_s)──▶ AIM
          └─(the same, while rest_fingers fingers of the hand are near the desk)──▶ PENDING
+    AIM ──(aim_s later, on the key it rests on then | lifted sooner)──▶ DOWN          [key-down]
     PENDING ──(the others leave | rest_window_s passes | it lifts)──▶ DOWN           [key-down]
             └─(the hand comes to rest | tracking lost | confidence low)──▶ BLOCKED    [nothing]
     IDLE ──(a strike by a fingertip the camera does not see)──▶ CONFIRM
@@ -23,10 +25,15 @@ One small state machine per finger (hand 0 = left, 1 = right; fingers 0..4 = thu
   `up_height_m`, and it came down from there at `min_down_velocity_mps` or faster (the given
   velocities, when the tracker supplies them, replace the speed from heights). A finger creeping
   down, or hovering in the hysteresis band with noise, fails one of the two.
-- The key-down goes out in the first frame the fingertip is seen below `down_height_m`, even if it
-  is already at the desk then (at 30 fps a strike is often above the threshold in one frame and on
-  the desk in the next); the key is the one under the fingertip in that frame. With real typists'
-  holds of 65-100 ms there are only 2-3 frames of contact, so a press normally waits for nothing.
+- A touch-down is seen in the first frame the fingertip is below `down_height_m`, even if it is
+  already at the desk then (at 30 fps a strike is often above the threshold in one frame and on
+  the desk in the next). Its key-down waits `aim_s` (one frame) and takes the key under the
+  fingertip then (AIM): in the touch-down frame a fast finger is still sliding onto its key and
+  the tracked fingertip lags it. A tap lifted sooner goes out with its touch-down's key. With
+  real typists' holds of 65-100 ms there are 2-3 frames of contact, so the aim costs one frame.
+- One strike per hand at a time: a neighbour dragged down with a striking finger reaches the
+  desk in the same frame or the next; of one hand's strikes within `sympathy_window_s` only the
+  first presses (of one frame's, the seen, then the fastest).
 - Whole-hand rest: when `rest_fingers` or more fingers of one hand are on the desk at once, the
   hand is resting (the home position). Its fingers press nothing, fingers already on the desk are
   BLOCKED, and keys it holds are released at that moment, except modifiers (a shift held while
@@ -46,9 +53,9 @@ One small state machine per finger (hand 0 = left, 1 = right; fingers 0..4 = thu
 - Unseen fingertips: where the tracker reports a fingertip hidden (its `observed` below
   `min_observed`: the thumb behind the hand in a camera facing the typist), its height is the
   model's guess and jumps for a frame now and then. Such a touch-down is a press only if the
-  fingertip is still down in the next frame (CONFIRM): one frame more latency for those strikes,
-  none for the fingertips the camera sees.
-- Order: while a touch-down waits (PENDING, CONFIRM), the events of later frames wait behind it
+  fingertip is still down in the next frame (CONFIRM), on the key it is on then: the same one
+  frame as a seen fingertip's aim, but a CONFIRM that has lifted types nothing.
+- Order: while a touch-down waits (AIM, CONFIRM, PENDING), the events of later frames wait behind it
   and go out after it, so that keys leave in the order they were struck.
 - Key codes are counted per key: two fingers on one key (both thumbs on the space bar) give one
   key-down and one key-up.
@@ -128,6 +135,10 @@ class PressConfig:
         same hand within it is a neighbour dragged down with the striking finger, not a press
         (0.04 s: the same frame or the next at 30 fps; a typist's fastest successions of two
         keys of one hand take 0.1 s and more). 0 turns it off.
+    aim_s: a seen fingertip's key-down waits this long after its touch-down (one frame at 30 fps)
+        and takes the key the fingertip then rests on: in the touch-down frame a fast finger is
+        still sliding onto its key, and the tracked fingertip lags it. A tap that lifts sooner
+        is pressed with the key of its touch-down. 0: the key-down goes out at touch-down.
     warmup_s: a hand that has just come into view (or been found again) types nothing for this
         long, its confidence ramping up (applied by the pipeline, which sees the tracks start):
         the fitter's fingers settle over a new track's first frames.
@@ -149,6 +160,7 @@ class PressConfig:
     rest_window_s: float = 0.1
     max_height_jump_m: float = 0.03
     sympathy_window_s: float = 0.04
+    aim_s: float = 0.03
     lost_grace_s: float = 0.05
     warmup_s: float = 0.5
     min_observed: float = 0.5
@@ -165,7 +177,7 @@ class PressConfig:
             if value < 0 or (value == 0 and f.name not in ("min_dwell_s", "debounce_s", "min_confidence",
                                                             "min_down_velocity_mps", "lost_grace_s",
                                                             "rest_window_s", "warmup_s", "min_observed",
-                                                            "sympathy_window_s")):
+                                                            "sympathy_window_s", "aim_s")):
                 raise ValueError(f"{f.name} must be > 0, got {value!r}")
         if self.up_height_m <= self.down_height_m:
             raise ValueError(f"up_height_m ({self.up_height_m}) must exceed down_height_m ({self.down_height_m}): "
@@ -188,6 +200,7 @@ class Phase(Enum):
     IDLE = "idle"          # armed: the next touch-down may press
     PENDING = "pending"    # touched down while the whole hand was near the desk: press or rest?
     CONFIRM = "confirm"    # an unseen fingertip touched down: a press if it is still down next frame
+    AIM = "aim"            # a seen fingertip struck: pressed next frame, on the key it rests on
     DOWN = "down"          # pressing (holding a key)
     BLOCKED = "blocked"    # on or near the desk without pressing; re-armed once seen above up_height_m
 
@@ -202,12 +215,16 @@ class _Finger:
         self.release_due: float | None = None  # a lift before min_dwell_s: key-up due at this time
         self.pending_code: str | None = None   # the key under a touch-down not yet decided (PENDING)
         self.touch_t = -math.inf              # when its last touch-down crossed the down threshold
+        self.touch_frame_t = -math.inf        # the frame that saw that touch-down
         self.last_press_t = -math.inf
         self.last_h = math.nan                # last tracked height and its time
         self.last_t = -math.inf
         # Tracked samples (t, height, given velocity or NaN) of the last velocity_window_s.
         self.history: deque[tuple[float, float, float]] = deque()
 
+
+# Touch-downs being decided: the events of later frames wait behind them (see _deliver).
+_WAITING = (Phase.PENDING, Phase.CONFIRM, Phase.AIM)
 
 # How one frame's sample of a finger is read.
 _LOST, _GLITCH, _TRACKED = "lost", "glitch", "tracked"
@@ -240,7 +257,7 @@ class PressDetector:
         self._last_t = -math.inf
         # Events held back behind a touch-down still being decided (PENDING or CONFIRM), so that
         # keys go out in the order they were struck: (sort key, KeyEvent), see _emit.
-        self._outbox: list[tuple[tuple[float, int], KeyEvent]] = []
+        self._outbox: list[tuple[tuple, KeyEvent]] = []
 
     @property
     def held_codes(self) -> tuple[str, ...]:
@@ -274,7 +291,7 @@ class PressDetector:
                 raise ValueError(f"observed must have shape (2, 5) or be None, got {observed.shape}")
             seen = ~(observed < self.cfg.min_observed)      # NaN counts as seen
         t = float(t)
-        prev_t, self._last_t = self._last_t, t
+        self._last_t = t
         cfg = self.cfg
         ups: list[tuple[str, int, int]] = []
         downs: list[tuple[str, int, int, float]] = []   # code, hand, finger, crossing time
@@ -313,6 +330,10 @@ class PressDetector:
                 for f, finger in enumerate(fingers):
                     if finger.phase in (Phase.PENDING, Phase.CONFIRM):
                         finger.phase, finger.pending_code = Phase.BLOCKED, None
+                    elif finger.phase is Phase.AIM:     # struck as the hand landed: a tap
+                        self._press(finger, hand, f, t, downs)
+                        self._release(finger, hand, f, t, ups)
+                        finger.phase = Phase.BLOCKED
                     elif (not self._resting[hand] and finger.phase is Phase.DOWN
                           and finger.code not in MODIFIER_CODES):
                         self._release(finger, hand, f, t, ups)
@@ -338,9 +359,21 @@ class PressDetector:
                     elif lifted[f]:
                         self._release(finger, hand, f, t, ups)
                         finger.phase = Phase.IDLE
+                elif finger.phase is Phase.AIM:
+                    # A seen fingertip's strike: its key is the one it has come to rest on.
+                    if contact[f] and key_index[hand, f] >= 0:
+                        finger.pending_code = self.codes[int(key_index[hand, f])]
+                    if lifted[f]:                       # a tap shorter than the wait
+                        self._press(finger, hand, f, t, downs)
+                        self._release(finger, hand, f, t, ups)
+                        finger.phase = Phase.IDLE
+                    elif kind == _LOST or t - finger.last_press_t >= cfg.aim_s - _TIME_EPS_S:
+                        self._press(finger, hand, f, t, downs)
                 elif finger.phase is Phase.CONFIRM:
                     # An unseen fingertip's touch-down: a press only if it stays down.
                     if contact[f]:
+                        if key_index[hand, f] >= 0:
+                            finger.pending_code = self.codes[int(key_index[hand, f])]
                         self._press(finger, hand, f, t, downs)
                     else:
                         finger.phase = Phase.IDLE if lifted[f] else Phase.BLOCKED
@@ -361,12 +394,15 @@ class PressDetector:
                             finger.pending_code = self.codes[int(key_index[hand, f])]
                             finger.last_press_t = t
                             finger.touch_t = self._crossing_time(finger, t)
+                            finger.touch_frame_t = t
                             if near >= cfg.rest_fingers and cfg.rest_window_s > 0:
                                 # The hand may be coming down to rest: wait (at most
                                 # rest_window_s) for the other fingers to land or to leave.
                                 finger.phase = Phase.PENDING
                             elif not seen[hand, f]:
                                 finger.phase = Phase.CONFIRM
+                            elif cfg.aim_s > 0:
+                                finger.phase = Phase.AIM
                             else:
                                 self._press(finger, hand, f, t, downs)
                         else:
@@ -374,22 +410,25 @@ class PressDetector:
                 elif lifted[f]:                         # BLOCKED, now seen above the up threshold
                     finger.phase = Phase.IDLE
 
-        return self._deliver(t, self._emit(t, ups, downs, prev_t))
+        return self._deliver(t, self._emit(t, ups, downs))
 
     def release_all(self, t: float) -> list[KeyEvent]:
         """Key-ups for every key held, now (at time t, seconds); fingers must lift to press again."""
         if not math.isfinite(float(t)):
             raise ValueError(f"t must be a finite number of seconds, got {t!r}")
-        ups = []
+        ups, downs = [], []
         for hand in range(N_HANDS):
             for f, finger in enumerate(self._fingers[hand]):
+                if finger.phase is Phase.AIM:       # struck and seen: typed, then released
+                    self._press(finger, hand, f, float(t), downs)
                 if finger.code is not None:
                     ups.append((finger.code, hand, f))
                 finger.code, finger.release_due, finger.pending_code = None, None, None
                 finger.phase = Phase.BLOCKED
-        prev_t = self._last_t
         self._last_t = max(self._last_t, float(t))
-        return self._deliver(float(t), self._emit(float(t), ups, [], prev_t))
+        # The aimed key-downs first (each goes out before its own key-up), then every key-up.
+        out = self._deliver(float(t), self._emit(float(t), [], downs))
+        return out + self._deliver(float(t), self._emit(float(t), ups, []))
 
     # -- the pieces ----------------------------------------------------------------------------
 
@@ -456,7 +495,7 @@ class PressDetector:
         if window <= 0 or not live:
             return strikes
         out = dict(strikes)
-        struck_before = any(g.phase in (Phase.DOWN, Phase.PENDING, Phase.CONFIRM)
+        struck_before = any(g.phase in (Phase.DOWN, Phase.PENDING, Phase.CONFIRM, Phase.AIM)
                             and t - window - _TIME_EPS_S <= g.last_press_t < t - _TIME_EPS_S
                             for g in fingers)
         first = None if struck_before else max(live, key=lambda f: (bool(seen[f]), live[f], -heights[f]))
@@ -494,7 +533,7 @@ class PressDetector:
         finger.phase = Phase.DOWN
         finger.code, finger.pending_code = finger.pending_code, None
         finger.down_t = t
-        downs.append((finger.code, hand, f, finger.touch_t))
+        downs.append((finger.code, hand, f, finger.touch_t, finger.touch_frame_t))
 
     def _crossing_time(self, finger: _Finger, t: float) -> float:
         """When, between its last two samples, the fingertip crossed the down threshold (linear).
@@ -520,43 +559,40 @@ class PressDetector:
         else:
             finger.release_due = finger.down_t + self.cfg.min_dwell_s
 
-    def _deliver(self, t: float, items: list[tuple[tuple[float, int], KeyEvent]]) -> list[KeyEvent]:
+    def _deliver(self, t: float, items: list[tuple[tuple, KeyEvent]]) -> list[KeyEvent]:
         """Keep keys in the order they were struck.
 
         items: this frame's (sort key, event), in emission order (see `_emit`). While a touch-down
-        waits to be decided (PENDING, CONFIRM), later events wait behind it: otherwise a key
+        waits to be decided (AIM, CONFIRM, PENDING), later events wait behind it: otherwise a key
         struck a frame after it would be typed before it ("liquro" for "liquor"). When nothing
         waits any more, what waited goes out in the order it happened (a key-down at its
         touch-down, a key-up when it was seen), stamped with this frame's time.
         """
-        if any(f.phase in (Phase.PENDING, Phase.CONFIRM) for hand in self._fingers for f in hand):
+        if any(f.phase in _WAITING for hand in self._fingers for f in hand):
             self._outbox.extend(items)
             return []
-        if not self._outbox:
-            return [e for _, e in items]
         queued = sorted(self._outbox + items, key=lambda item: item[0])
         self._outbox = []
         return [KeyEvent(e.code, e.down, t) for _, e in queued]
 
-    def _emit(self, t: float, ups: list, downs: list, prev_t: float) -> list[tuple[tuple[float, int], KeyEvent]]:
+    def _emit(self, t: float, ups: list, downs: list) -> list[tuple[tuple, KeyEvent]]:
         """Order the frame's transitions and turn them into (sort key, event), counting fingers
-        per key. The key is (this frame's time, place in the frame), so that a frame's order
-        (releases before presses) survives a wait; a key-down decided after waiting (its
-        touch-down before the previous frame, prev_t) is keyed by its touch-down instead, so
-        that it goes out before what was struck after it."""
+        per key. Within a frame releases come before presses, modifiers last among releases and
+        first among presses, presses in the order their fingers crossed the threshold. The sort
+        key puts a key-down at the frame of its touch-down, even when it was decided later
+        (AIM, CONFIRM, PENDING): (frame time, 0 = release | 1 = press, then the order within)."""
         events = []
-        # Releases first, modifiers last among them; then presses, modifiers first.
         for code, _, _ in sorted(ups, key=lambda u: (u[0] in MODIFIER_CODES, u[1], u[2])):
             count = self._held.get(code, 0) - 1
             if count <= 0:
                 self._held.pop(code, None)
-                events.append(((t, len(events)), KeyEvent(code, False, t)))
+                events.append(((t, 0, len(events)), KeyEvent(code, False, t)))
             else:
                 self._held[code] = count
-        for code, _, _, touch in sorted(downs, key=lambda d: (d[0] not in MODIFIER_CODES, d[3], d[1], d[2])):
+        for code, hand, f, touch, frame_t in sorted(downs, key=lambda d: (d[0] not in MODIFIER_CODES, d[3], d[1], d[2])):
             count = self._held.get(code, 0)
             self._held[code] = count + 1
             if count == 0:
-                key = (touch, len(events)) if touch <= prev_t else (t, len(events))
+                key = (min(frame_t, t), 1, code not in MODIFIER_CODES, touch, hand, f)
                 events.append((key, KeyEvent(code, True, t)))
         return events
