@@ -185,6 +185,22 @@ def test_key_at_gaps_edges_and_outside(us):
         us.key_index_at(np.zeros(3))
 
 
+def test_a_point_just_off_the_keys_snaps_to_the_nearest_key(us):
+    space = us.key("KEY_SPACE")
+    below_space = [[space.x + space.w / 2, space.y + space.h + 0.003]]     # 3 mm in front of it
+    assert list(us.key_index_at(below_space)) == [-1]
+    assert list(us.key_index_at(below_space, snap_m=0.006)) == [us.codes.index("KEY_SPACE")]
+    far = [[space.x + space.w / 2, space.y + space.h + 0.010]]
+    assert list(us.key_index_at(far, snap_m=0.006)) == [-1]
+    # A point on a key is unchanged by snapping, and a gap gets its nearest neighbour.
+    xy = np.array([[2.25 * U, 2.5 * U]])
+    assert list(us.key_index_at(xy, snap_m=0.006)) == [us.codes.index("KEY_A")]
+    de = Layout.load("de-qwertz")
+    assert de.key_index_at([[13.6 * U, 1.5 * U]], snap_m=0.006)[0] >= 0
+    with pytest.raises(ValueError, match="snap_m"):
+        us.key_index_at(xy, snap_m=-0.001)
+
+
 def test_key_contains_with_margin_and_unknown_code(us):
     a = us.key("KEY_A")
     cx, cy = a.center

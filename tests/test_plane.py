@@ -64,7 +64,7 @@ class StandInLayout:
         self.size_m = (13.0 * U, 4.0 * U)
         self._rects = np.array([[k.x, k.y, k.x + k.w, k.y + k.h] for k in keys])
 
-    def key_index_at(self, xy):
+    def key_index_at(self, xy, snap_m=0.0):       # no snapping: these tests place tips on keys
         xy = np.asarray(xy, dtype=float).reshape(-1, 2)
         inside = ((xy[:, None, 0] >= self._rects[:, 0]) & (xy[:, None, 0] < self._rects[:, 2])
                   & (xy[:, None, 1] >= self._rects[:, 1]) & (xy[:, None, 1] < self._rects[:, 3]))

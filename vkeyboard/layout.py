@@ -256,21 +256,34 @@ class Layout:
         i = int(self.key_index_at(np.array([[x, y]], dtype=np.float64))[0])
         return None if i < 0 else self.keys[i]
 
-    def key_index_at(self, xy: np.ndarray) -> np.ndarray:
+    def key_index_at(self, xy: np.ndarray, snap_m: float = 0.0) -> np.ndarray:
         """Index into `keys` of the key under each point, -1 where there is none.
 
         xy: (n, 2) float, metres, layout frame.  Returns (n,) int64.
         A key covers [x0, x1) × [y0, y1), so a point on an edge shared by two
         neighbours belongs to exactly one of them (the right/lower one).
+        snap_m: a point on no key but within this distance of one (in a gap, or just
+        beyond the layout's edge) gets the nearest key.
         """
         xy = np.asarray(xy, dtype=np.float64)
         if xy.ndim != 2 or xy.shape[1] != 2:
             raise ValueError(f"xy: expected shape (n, 2), got {xy.shape}")
+        if not (np.isfinite(snap_m) and snap_m >= 0):
+            raise ValueError(f"snap_m must be a distance >= 0 in metres, got {snap_m!r}")
         px, py = xy[:, 0:1], xy[:, 1:2]                                   # (n, 1)
         r = self._rects                                                    # (k, 4)
         inside = (px >= r[:, 0]) & (px < r[:, 2]) & (py >= r[:, 1]) & (py < r[:, 3])  # (n, k)
         index = np.argmax(inside, axis=1).astype(np.int64)
-        index[~inside.any(axis=1)] = -1
+        off = ~inside.any(axis=1)
+        index[off] = -1
+        if snap_m > 0 and off.any():
+            # Distance from each point to each key's rectangle (0 inside it).
+            dx = np.maximum(np.maximum(r[:, 0] - px[off], px[off] - r[:, 2]), 0.0)   # (m, k)
+            dy = np.maximum(np.maximum(r[:, 1] - py[off], py[off] - r[:, 3]), 0.0)
+            d = np.hypot(dx, dy)
+            nearest = np.argmin(d, axis=1)
+            near = d[np.arange(len(nearest)), nearest] <= snap_m
+            index[np.flatnonzero(off)[near]] = nearest[near]
         return index
 
     # ---------------------------------------------------------------- characters

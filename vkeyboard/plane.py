@@ -558,15 +558,21 @@ class KeyPlane:
     """Fingertips in the camera frame -> where they are over the keys.
 
     cam2plane: (4, 4) rigid, camera -> plane frame. plane2layout: (4, 4) similarity, plane ->
-    layout frame. layout: has `keys` and a vectorised `key_index_at(xy (n, 2)) -> (n,) int`.
+    layout frame. layout: has `keys` and a vectorised `key_index_at(xy (n, 2), snap_m) -> (n,) int`.
+    key_snap_m: a fingertip on no key but this near one (metres, layout frame) is over that key:
+    a thumb lands a few millimetres in front of the space bar as often as on it, and nothing
+    else lies there (6 mm: a third of a key).
     """
 
-    def __init__(self, cam2plane, plane2layout, layout):
+    def __init__(self, cam2plane, plane2layout, layout, key_snap_m: float = 0.006):
         self.cam2plane = check_cam2plane(cam2plane)
         self.plane2layout = check_plane2layout(plane2layout)
         if not hasattr(layout, "key_index_at") or not hasattr(layout, "keys"):
             raise ValueError("layout must have `keys` and `key_index_at(xy)` (a vkeyboard.layout.Layout)")
+        if not (np.isfinite(key_snap_m) and key_snap_m >= 0):
+            raise ValueError(f"key_snap_m must be a distance >= 0 in metres, got {key_snap_m!r}")
         self.layout = layout
+        self.key_snap_m = float(key_snap_m)
         self._cam2layout = self.plane2layout @ self.cam2plane
 
     @property
@@ -596,7 +602,8 @@ class KeyPlane:
         key_index = np.full(height.shape, -1, dtype=np.int64)
         tracked = np.all(np.isfinite(tips), axis=-1)
         if np.any(tracked):
-            key_index[tracked] = np.asarray(self.layout.key_index_at(xy[tracked]), dtype=np.int64)
+            key_index[tracked] = np.asarray(self.layout.key_index_at(xy[tracked], snap_m=self.key_snap_m),
+                                            dtype=np.int64)
         return Touch(xy_layout=xy, height=height, key_index=key_index)
 
 

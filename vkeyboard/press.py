@@ -344,7 +344,7 @@ class PressDetector:
             strikes = {f: self._strike_speed(fingers[f], t, resting, int(key_index[hand, f]))
                        for f in range(N_FINGERS)
                        if fingers[f].phase is Phase.IDLE and kinds[f] == _TRACKED and contact[f]}
-            strikes = self._sympathetic(fingers, t, strikes, heights[hand], seen[hand])
+            strikes = self._sympathetic(fingers, t, strikes, heights[hand], seen[hand], key_index[hand] >= 0)
 
             # 6. Each finger's transition.
             for f, finger in enumerate(fingers):
@@ -391,7 +391,10 @@ class PressDetector:
                 elif finger.phase is Phase.IDLE:
                     if contact[f]:
                         if strikes.get(f) is not None:
-                            finger.pending_code = self.codes[int(key_index[hand, f])]
+                            # Off the keys at touch-down (a thumb landing just beside the space
+                            # bar): the aim may still bring it onto one.
+                            k = int(key_index[hand, f])
+                            finger.pending_code = self.codes[k] if k >= 0 else None
                             finger.last_press_t = t
                             finger.touch_t = self._crossing_time(finger, t)
                             finger.touch_frame_t = t
@@ -478,7 +481,7 @@ class PressDetector:
         return _TRACKED
 
     def _sympathetic(self, fingers: list[_Finger], t: float, strikes: dict, heights: np.ndarray,
-                     seen: np.ndarray) -> dict:
+                     seen: np.ndarray, on_key: np.ndarray) -> dict:
         """This frame's strikes of one hand without those that only follow another finger.
 
         strikes: {finger: its strike speed (m/s), or None for a touch-down that is no strike}.
@@ -487,8 +490,10 @@ class PressDetector:
         puts them lower still: they reach the desk in the same frame or the next. One hand
         does not strike two keys within `sympathy_window_s` (the fastest same-hand successions
         of typists are several times that), so of the strikes in that window only the first is
-        a press, and of those in one frame the fastest (the lowest on a tie); the others are no
-        strikes (None).
+        a press, and of those in one frame one the camera sees before one it does not (a hidden
+        fingertip's height is the model's guess), one over a key before one beside the keys,
+        then the fastest, then the lowest; the others are no strikes (None). heights, seen,
+        on_key: (5,) this hand's fingers.
         """
         window = self.cfg.sympathy_window_s
         live = {f: v for f, v in strikes.items() if v is not None}
@@ -498,7 +503,7 @@ class PressDetector:
         struck_before = any(g.phase in (Phase.DOWN, Phase.PENDING, Phase.CONFIRM, Phase.AIM)
                             and t - window - _TIME_EPS_S <= g.last_press_t < t - _TIME_EPS_S
                             for g in fingers)
-        first = None if struck_before else max(live, key=lambda f: (bool(seen[f]), live[f], -heights[f]))
+        first = None if struck_before else max(live, key=lambda f: (bool(seen[f]), bool(on_key[f]), live[f], -heights[f]))
         for f in live:
             if f != first:
                 out[f] = None
@@ -508,7 +513,7 @@ class PressDetector:
         """The speed (m/s, downwards) of this touch-down if it is a key press, else None (the
         hand's confidence was checked before)."""
         cfg = self.cfg
-        if resting or key < 0:
+        if resting:
             return None
         if t - finger.last_press_t < cfg.debounce_s - _TIME_EPS_S:
             return None
@@ -529,7 +534,11 @@ class PressDetector:
         return speed if speed >= cfg.min_down_velocity_mps else None
 
     def _press(self, finger: _Finger, hand: int, f: int, t: float, downs: list) -> None:
-        """The finger's touch-down becomes a key-down now (its key is the one at touch-down)."""
+        """The finger's touch-down becomes a key-down now, of the key it was decided on; with no
+        key under it (off the layout) it presses nothing and is BLOCKED."""
+        if finger.pending_code is None:
+            finger.phase = Phase.BLOCKED
+            return
         finger.phase = Phase.DOWN
         finger.code, finger.pending_code = finger.pending_code, None
         finger.down_t = t
