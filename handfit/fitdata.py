@@ -56,30 +56,34 @@ class Silhouette:
         return cls(dist=dist, gu=gu.astype(np.float32), gv=gv.astype(np.float32), u0=u0, v0=v0,
                    image_size=(H, W))
 
-    def lookup(self, uv: np.ndarray):
-        """(n, 2) pixel coordinates -> distance (n,) and gradient (n, 2), pixels."""
+    def lookup(self, uv: np.ndarray, gradient: bool = True):
+        """(n, 2) pixel coordinates -> distance (n,) and gradient (n, 2), pixels (gradient=False:
+        the distance alone, and None)."""
         h, w = self.dist.shape
         u = uv[:, 0] - self.u0
         v = uv[:, 1] - self.v0
         ui = np.clip(np.rint(u).astype(np.int64), 0, w - 1)
         vi = np.clip(np.rint(v).astype(np.int64), 0, h - 1)
-        d = self.dist[vi, ui].astype(np.float64)
-        g = np.stack([self.gu[vi, ui], self.gv[vi, ui]], axis=1).astype(np.float64)
+        flat = vi * w + ui                   # one index for the three images
+        d = self.dist.ravel()[flat].astype(np.float64)
+        g = np.stack([self.gu.ravel()[flat], self.gv.ravel()[flat]], axis=1).astype(np.float64) if gradient else None
         # beyond the window: add the distance to the window (the gradient points outwards there)
         du = np.maximum(np.maximum(-u, u - (w - 1)), 0.0)
         dv = np.maximum(np.maximum(-v, v - (h - 1)), 0.0)
         out = (du > 0) | (dv > 0)
-        if np.any(out):
+        if out.any():
             d[out] += np.hypot(du[out], dv[out])
-            g[out, 0] = np.sign(u[out] - (w - 1) / 2) * (du[out] > 0)
-            g[out, 1] = np.sign(v[out] - (h - 1) / 2) * (dv[out] > 0)
+            if gradient:
+                g[out, 0] = np.sign(u[out] - (w - 1) / 2) * (du[out] > 0)
+                g[out, 1] = np.sign(v[out] - (h - 1) / 2) * (dv[out] > 0)
         # Beyond the image's border the camera saw nothing either way (a wrist leaving the top
         # of the picture): no silhouette there.
         H, W = self.image_size
         if H and W:
             off = (uv[:, 0] < 0) | (uv[:, 0] > W - 1) | (uv[:, 1] < 0) | (uv[:, 1] > H - 1)
             d[off] = 0.0
-            g[off] = 0.0
+            if gradient:
+                g[off] = 0.0
         return d, g
 
 
@@ -117,9 +121,10 @@ class Background:
         out[inside] = self.depth[v[inside], u[inside]]
         return out
 
-    def observable(self, X: np.ndarray, K: np.ndarray) -> np.ndarray:
-        """(n, 3) camera-frame points -> (n,) bool: far enough in front of the background."""
-        bg = self.at(pixels_of(X, K))
+    def observable(self, X: np.ndarray, K: np.ndarray, uv: np.ndarray | None = None) -> np.ndarray:
+        """(n, 3) camera-frame points -> (n,) bool: far enough in front of the background.
+        uv: their pixels_of(X, K), when the caller has them already."""
+        bg = self.at(pixels_of(X, K) if uv is None else uv)
         return (bg <= 0) | (X[:, 2] < bg - self.threshold_m)
 
 
@@ -136,8 +141,10 @@ class HandData:
     boundary: np.ndarray | None = None      # (n,) bool: the point lies on the outline of the data
     image_size: tuple[int, int] | None = None   # (H, W) of the depth image the points came from
 
-    def in_image(self, X: np.ndarray, K: np.ndarray, margin_px: float = 2.0) -> np.ndarray:
+    def in_image(self, X: np.ndarray, K: np.ndarray, margin_px: float = 2.0,
+                 uv: np.ndarray | None = None) -> np.ndarray:
         """(n, 3) camera-frame points -> (n,) bool: projecting inside the image (True if unknown).
+        uv: their pixels_of(X, K), when the caller has them already.
 
         A skin point that leaves the picture can have no measurement; pairing it with the
         nearest measurement at the image's edge would drag the hand into the picture.
@@ -145,7 +152,7 @@ class HandData:
         if self.image_size is None:
             return np.ones(len(X), dtype=bool)
         H, W = self.image_size
-        u, v = pixels_of(X, K).T
+        u, v = (pixels_of(X, K) if uv is None else uv).T
         return (u >= margin_px) & (u <= W - 1 - margin_px) & (v >= margin_px) & (v <= H - 1 - margin_px)
 
     @classmethod
@@ -226,7 +233,7 @@ def _normals_by_neighbours(points: np.ndarray, k: int = 12) -> np.ndarray:
 
 
 def visible_vertices(V: np.ndarray, N: np.ndarray, K: np.ndarray, cell_px: float = 2.5,
-                     tolerance_m: float = 0.003, min_facing: float = 0.15) -> np.ndarray:
+                     tolerance_m: float = 0.003, min_facing: float = 0.15, with_facing: bool = False):
     """Indices of the vertices the camera sees.
 
     V: (n, 3) vertices, camera frame; N: (n, 3) their normals; K: (3, 3).
@@ -234,8 +241,17 @@ def visible_vertices(V: np.ndarray, N: np.ndarray, K: np.ndarray, cell_px: float
        origin; grazing surface is where a sensor measures nothing);
     2. not hidden: within tolerance_m of the nearest facing vertex that projects into the same
        coarse image cell (cell_px pixels square).
+    Returns (k,) int; with_facing: also (n,) n . x and (n,) |x| of every vertex (step 1's terms,
+    which the LM solver needs again).
     """
-    facing = np.flatnonzero(np.einsum("ij,ij->i", N, V) < -min_facing * np.linalg.norm(V, axis=1))
+    nx = np.einsum("ij,ij->i", N, V)
+    dist = np.linalg.norm(V, axis=1)
+    vis = _visible(V, nx, dist, K, cell_px, tolerance_m, min_facing)
+    return (vis, nx, dist) if with_facing else vis
+
+
+def _visible(V, nx, dist, K, cell_px, tolerance_m, min_facing) -> np.ndarray:
+    facing = np.flatnonzero(nx < -min_facing * dist)
     P = V[facing]
     z = P[:, 2]
     ok = z > 1e-3

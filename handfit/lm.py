@@ -26,7 +26,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from .fitdata import HandData, pixels_of, visible_vertices
-from .mesh import distance_to_triangles, incident_faces, nearest_incident_face, vertex_normals
+from .mesh import distance_to_triangles, face_normals, incident_faces, nearest_incident_face, vertex_normals
 from .model import HandModel
 
 # Neighbouring fingers: their PIP, DIP and tip centres must stay a finger's width apart.
@@ -133,6 +133,12 @@ class LMSolver:
         self._dip = np.array([names.index(f"{f}_dip_flex") for f in fingers])
         self._pip = np.array([names.index(f"{f}_pip_flex") for f in fingers])
         self._incident = incident_faces(len(model.rest_vertices), model.faces)
+        self._diag30 = (np.arange(30), np.arange(30))
+        self._prior_weight = 1.0
+        self._collision_idx = np.array([model.joint_index(nm) for nm in _COLLISION_NAMES])
+        pos = {nm: i for i, nm in enumerate(_COLLISION_NAMES)}
+        self._coll_a = np.array([pos[f"{a}_{j}"] for a, b, j in _COLLISION_PAIRS])
+        self._coll_b = np.array([pos[f"{b}_{j}"] for a, b, j in _COLLISION_PAIRS])
         # Each finger's last phalanx: the vertices whose strongest bone it is.
         dominant = model.bone_index[np.arange(len(model.bone_index)), model.bone_weight.argmax(axis=1)]
         self._tip_group = np.full(len(dominant), -1)
@@ -170,38 +176,45 @@ class LMSolver:
             far = history and history[0] > c.rigid_above_m
             return it >= max(rigid_first, c.rigid_steps if far else 0)
 
+        V_next = None     # the skin of an accepted step's pose, scaled, from its cost check
         for it in range(n_iter + (1 if final_pairs else 0)):
             # 1. the posed hand and what the camera sees of it.
-            V1 = m.vertices(q)
-            V = scaled(V1, q, s)
+            V1 = m._skin(m._posed(q))       # the model's cached skin: read only
+            V = scaled(V1, q, s) if V_next is None else V_next
+            V_next = None
             N = vertex_normals(V1, m.faces, m._incidence)
             # vis: not hidden, facing the camera at least a little (grazing included): every
             # measurement has its partner among these. The model->data pairs use the subset that
             # faces the camera clearly (`strict`), since a sensor loses grazing surface.
-            vis = visible_vertices(V, N, K, min_facing=-0.05)
+            vis, nx, dist = visible_vertices(V, N, K, min_facing=-0.05, with_facing=True)
+            Vv = V[vis]
+            uv = pixels_of(Vv, K)
             if data.background is not None:     # a fingertip on the desk was cut away with it
-                vis = vis[data.background.observable(V[vis], K)]
-            vis = vis[data.in_image(V[vis], K)]
+                keep = data.background.observable(Vv, K, uv=uv)
+                vis, Vv, uv = vis[keep], Vv[keep], uv[keep]
+            keep = data.in_image(Vv, K, uv=uv)
+            vis, Vv = vis[keep], Vv[keep]
             if len(vis) < 20:
                 break
-            facing = -np.einsum("ij,ij->i", N[vis], V[vis]) / np.linalg.norm(V[vis], axis=1)
+            Nv = N[vis]
+            facing = -nx[vis] / dist[vis]
             strict = np.flatnonzero(facing > c.min_facing)
             if len(strict) > c.model_samples:
                 strict = np.sort(rng.choice(strict, c.model_samples, replace=False))
             # 2. model -> data: every clearly visible vertex.
-            d1, j1 = data.tree.query(V[vis[strict]])
+            d1, j1 = data.tree.query(Vv[strict])
             history.append(float(np.mean(d1)))
             ok1 = d1 < c.max_pair_m
             if c.normal_agreement > -1.0:       # a partner on another finger faces another way
-                ok1 &= np.einsum("ij,ij->i", N[vis[strict]], data.normals[j1]) > c.normal_agreement
+                ok1 &= np.einsum("ij,ij->i", Nv[strict], data.normals[j1]) > c.normal_agreement
             if data.boundary is not None:        # an outline point is nobody's true partner
                 ok1 &= ~data.boundary[j1]
             # 3. data -> model.
             ds = rng.choice(len(data.points), min(c.data_samples, len(data.points)), replace=False)
-            d2, k2 = cKDTree(V[vis]).query(data.points[ds])
+            d2, k2 = cKDTree(Vv).query(data.points[ds])
             ok2 = d2 < c.max_pair_m
             if c.normal_agreement > -1.0:
-                ok2 &= np.einsum("ij,ij->i", N[vis[k2]], data.normals[ds]) > c.normal_agreement
+                ok2 &= np.einsum("ij,ij->i", Nv[k2], data.normals[ds]) > c.normal_agreement
             stats = (float(np.mean(d1 < c.inlier_m)), float(np.mean(d2 < c.inlier_m)))
             if it == n_iter or (it == n_iter - 1 and not final_pairs):
                 observed = self._finger_observed(data, V, vis)
@@ -209,12 +222,13 @@ class LMSolver:
                 break
             steps += 1
             rows = np.concatenate([strict[ok1], k2[ok2]])      # into vis
-            # The Jacobian of the paired vertices only (each once), not of all visible ones.
+            # The Jacobian of the paired vertices only (each once), not of all visible ones, and
+            # of the silhouette's sample in the same call.
             paired, row_of = np.unique(rows, return_inverse=True)
-            Jv = m.jacobian(q, vis[paired])
-            Jv[:, :, 3:] *= s
-            if estimate_scale:
-                Jv = np.concatenate([Jv, (V1[vis[paired]] - q[:3])[:, :, None]], axis=2)
+            vp = vis[paired]
+            sil = self._silhouette_sample(data, V, K, rng)
+            J_all = self._jacobian(q, s, V1, vp if sil is None else np.concatenate([vp, sil[0]]), n_par)
+            Jv = J_all[:len(vp)]
             if not optimise_fingers(it):
                 Jv[:, :, 6:30] = 0.0
             # The size of the hand is only judged once the pose fits: far off, a smaller or larger
@@ -222,13 +236,16 @@ class LMSolver:
             scale_free = estimate_scale and it >= n_iter // 2 and history[-1] < c.scale_fit_below_m
             if estimate_scale and not scale_free:
                 Jv[:, :, 30] = 0.0
-            A_sil, r_sil, sil_idx = self._silhouette_rows(data, q, s, V1, V, K, rng, n_par, it)
-            if A_sil is not None and estimate_scale and not scale_free:
-                A_sil[:, 30] = 0.0
-            if A_sil is not None and not optimise_fingers(it):
-                A_sil[:, 6:30] = 0.0
+            A_sil = r_sil = sil_idx = None
+            if sil is not None:
+                A_sil, r_sil, sil_idx = self._silhouette_rows(sil, J_all[len(vp):])
+                if estimate_scale and not scale_free:
+                    A_sil[:, 30] = 0.0
+                if not optimise_fingers(it):
+                    A_sil[:, 6:30] = 0.0
             pj, pd = j1[ok1], ds[ok2]
-            target = np.concatenate([data.points[pj], data.points[pd]])
+            P_d = data.points[pd]
+            target = np.concatenate([data.points[pj], P_d])
             idx = vis[rows]
             J = Jv[row_of]
             # Residual metric: the full offset, with its component along the surface normal
@@ -252,17 +269,16 @@ class LMSolver:
             d_surf = d2[ok2]
             if len(pd):
                 corners = V[m.faces]                                            # (F, 3, 3)
-                face = nearest_incident_face(data.points[pd], idx[n1:], corners.mean(axis=1), self._incident)
-                a, b, cc = (corners[face, i] for i in range(3))
-                fn = np.cross(b - a, cc - a)
-                nrm = nrm.copy()
+                face = nearest_incident_face(P_d, idx[n1:], corners.mean(axis=1), self._incident)
+                tri = corners[face]
+                fn = face_normals(tri)
                 nrm[n1:] = fn / np.maximum(np.linalg.norm(fn, axis=1, keepdims=True), 1e-12)
-                d_surf = distance_to_triangles(data.points[pd], a, b, cc)
+                d_surf = distance_to_triangles(P_d, tri[:, 0], tri[:, 1], tri[:, 2])
             d2m_tw = np.where(d_surf < c.d2m_plane_max_m, c.d2m_tangent_weight, 1.0)
             tw = np.sqrt(np.concatenate([np.full(n1, c.tangent_weight), d2m_tw]))
             M = tw[:, None, None] * np.eye(3) + (1.0 - tw)[:, None, None] * nrm[:, :, None] * nrm[:, None, :]
             A = (M @ J).reshape(-1, n_par) / c.sigma_m                                  # (3p, n_par)
-            e = np.einsum("nij,nj->ni", M, V[idx] - target) / c.sigma_m                 # (p, 3)
+            e = np.einsum("nij,nj->ni", M, Vv[rows] - target) / c.sigma_m               # (p, 3)
             w = np.repeat(_huber(np.linalg.norm(e, axis=1), c.huber_m / c.sigma_m), 3)
             r = e.reshape(-1)
             H = (A * w[:, None]).T @ A
@@ -289,13 +305,16 @@ class LMSolver:
                     accepted += 1
                     q, s = q_new, s_new
                     break
-                Vn = scaled(m.points(q_new, vis[paired]), q_new, s_new)[row_of]   # each vertex once
-                rn = np.einsum("nij,nj->ni", M, Vn - target).reshape(-1) / c.sigma_m
+                # The whole skin at the trial pose: its paired and silhouette points are rows of
+                # it, and when the step is taken the next pairing starts from it.
+                V_new = scaled(m._skin(m._posed(q_new)), q_new, s_new)
+                rn = np.einsum("nij,nj->ni", M, V_new[vp][row_of] - target).reshape(-1) / c.sigma_m
                 cost_new = (0.5 * np.sum(w * rn * rn) + self._priors(q_new, s_new, q_prev, estimate_scale, cost_only=True)
-                            + self._silhouette_cost(data, q_new, s_new, sil_idx, K))
+                            + (0.0 if sil_idx is None else self._outside_terms(data, V_new[sil_idx], K, rows=False)[1]))
                 if cost_new <= cost:
                     accepted += 1
                     q, s = q_new, s_new
+                    V_next = V_new
                     mu = max(mu / 3.0, 1e-7)
                     break
                 mu *= 5.0
@@ -316,7 +335,34 @@ class LMSolver:
         seen = np.bincount(self._tip_group[tips][np.isfinite(d)], minlength=5)
         return np.clip(seen / (self.cfg.observed_fraction * self._tip_group_size), 0.0, 1.0)
 
-    def _silhouette_rows(self, data, q, s, V1, V, K, rng, n_par, it):
+    def _jacobian(self, q, s, V1, idx, n_par):
+        """(n, 3, n_par) dx/d(q, s) of the scaled hand at the vertices idx: the model Jacobian
+        with every column but the translation's times s, and for n_par = 31 the scale's column
+        x_1 - t (V1: the unscaled skin at q)."""
+        J = np.empty((len(idx), 3, n_par))
+        J[:, :, :30] = self.model.jacobian(q, idx)
+        J[:, :, 3:30] *= s
+        if n_par == 31:
+            J[:, :, 30] = V1[idx] - q[:3]
+        return J
+
+    def _silhouette_sample(self, data, V, K, rng):
+        """The skin points of the silhouette and desk terms (a sample of the skin, seen or
+        hidden, and the fingertips): (idx (k,), dirs (k, 3), r (k,)) of those with a residual
+        (see `_outside_terms`), or None."""
+        c = self.cfg
+        if c.silhouette_samples <= 0 or (data.silhouette is None and data.background is None):
+            return None
+        m = self.model
+        idx = rng.choice(len(V), min(c.silhouette_samples, len(V)), replace=False)
+        idx = np.union1d(idx, m.fingertip_index)
+        rows, _ = self._outside_terms(data, V[idx], K)
+        if rows is None:
+            return None
+        keep, dirs, r = rows
+        return idx[keep], dirs, r
+
+    def _silhouette_rows(self, sample, J):
         """Silhouette and desk terms on a sample of skin points, seen or hidden.
 
         - silhouette: a point that projects off the hands' pixels (and is not so near the desk
@@ -325,85 +371,73 @@ class LMSolver:
           where the camera sees desk;
         - desk: a point behind the background surface (inside the desk) costs its depth beyond it.
         Linearised through the projection (Gauss-Newton): dr/dq = grad(dist) . d(u, v)/dx . L.
+        sample: `_silhouette_sample`'s; J: (k, 3, n_par) `_jacobian` at its points.
+        Returns (A (k, n_par), r (k,), idx (k,)), weighted.
         """
         c = self.cfg
-        if c.silhouette_samples <= 0 or (data.silhouette is None and data.background is None):
-            return None, None, None
-        m = self.model
-        idx = rng.choice(len(V), min(c.silhouette_samples, len(V)), replace=False)
-        idx = np.union1d(idx, m.fingertip_index)
-        rows, _ = self._outside_terms(data, V[idx], K)
-        if rows is None:
-            return None, None, None
-        keep, dirs, r = rows
-        idx = idx[keep]
-        J = m.jacobian(q, idx)
-        J[:, :, 3:] *= s
-        if n_par == 31:
-            J = np.concatenate([J, (V1[idx] - q[:3])[:, :, None]], axis=2)
+        idx, dirs, r = sample
         A = np.einsum("ni,nij->nj", dirs, J) / c.sigma_m
         r = r / c.sigma_m
         w = np.sqrt(_huber(r, c.huber_m / c.sigma_m) * c.silhouette_weight)
         return A * w[:, None], r * w, idx
 
-    def _outside_terms(self, data, X, K):
+    def _outside_terms(self, data, X, K, rows=True):
         """Residuals (metres) of the silhouette and desk terms for points X (n, 3).
 
-        Returns ((keep (k,) indices into X, dirs (k, 3) dr/dx, r (k,)), cost) or (None, 0.0).
+        Returns ((keep (k,) indices into X, dirs (k, 3) dr/dx, r (k,)), cost) or (None, 0.0);
+        rows=False: (None, cost), the cost alone.
         """
         c = self.cfg
-        z = np.maximum(X[:, 2], 1e-3)
         fx, fy = K[0, 0], K[1, 1]
         uv = pixels_of(X, K)
         keeps, dirs, rs = [], [], []
         bg = data.background
         bgz = bg.at(uv) if bg is not None else np.zeros(len(X))
         if data.silhouette is not None:
-            d, grad = data.silhouette.lookup(uv)
+            d, grad = data.silhouette.lookup(uv, gradient=rows)
             near_desk = (bgz > 0) & (X[:, 2] > bgz - bg.threshold_m) if bg is not None else np.zeros(len(X), bool)
             out = np.flatnonzero((d > 0.5) & ~near_desk)
             if len(out):
-                zz, XX = z[out], X[out]
-                du = np.stack([fx / zz, np.zeros_like(zz), -fx * XX[:, 0] / zz ** 2], axis=1)
-                dv = np.stack([np.zeros_like(zz), fy / zz, -fy * XX[:, 1] / zz ** 2], axis=1)
+                zz = np.maximum(X[out, 2], 1e-3)
                 px2m = zz / fx
                 keeps.append(out)
-                dirs.append((grad[out, :1] * du + grad[out, 1:] * dv) * px2m[:, None])
+                if rows:
+                    XX = X[out]
+                    du = np.stack([fx / zz, np.zeros_like(zz), -fx * XX[:, 0] / zz ** 2], axis=1)
+                    dv = np.stack([np.zeros_like(zz), fy / zz, -fy * XX[:, 1] / zz ** 2], axis=1)
+                    dirs.append((grad[out, :1] * du + grad[out, 1:] * dv) * px2m[:, None])
                 rs.append(d[out] * px2m)
         if bg is not None:
             inside = np.flatnonzero((bgz > 0) & (X[:, 2] > bgz + c.desk_tolerance_m))
             if len(inside):
                 keeps.append(inside)
-                dirs.append(np.tile([0.0, 0.0, 1.0], (len(inside), 1)))
+                if rows:
+                    dirs.append(np.tile([0.0, 0.0, 1.0], (len(inside), 1)))
                 rs.append(X[inside, 2] - bgz[inside] - c.desk_tolerance_m)
         if not keeps:
             return None, 0.0
-        r = np.concatenate(rs)
+        r = np.concatenate(rs) if len(rs) > 1 else rs[0]
         rn = r / c.sigma_m
         cost = 0.5 * float(np.sum(_huber(rn, c.huber_m / c.sigma_m) * c.silhouette_weight * rn * rn))
+        if not rows:
+            return None, cost
         return (np.concatenate(keeps), np.concatenate(dirs), r), cost
-
-    def _silhouette_cost(self, data, q, s, idx, K) -> float:
-        """The silhouette and desk terms' cost at another pose, on the same points."""
-        if idx is None:
-            return 0.0
-        X = scaled(self.model.points(q, idx), q, s)
-        return self._outside_terms(data, X, K)[1]
 
     def _priors(self, q, s, q_prev, estimate_scale, cost_only=False):
         """Prior residuals as (H, g, cost) additions, or the cost alone."""
         c = self.cfg
         n = 31 if estimate_scale else 30
-        H = np.zeros((n, n))
-        g = np.zeros(n)
+        if not cost_only:
+            H = np.zeros((n, n))
+            g = np.zeros(n)
         cost = 0.0
         # temporal prior
         if q_prev is not None:
-            tw = self._temporal_w * getattr(self, "_prior_weight", 1.0)
+            tw = self._temporal_w * self._prior_weight
             r = (q - q_prev) * tw
             cost += 0.5 * r @ r
             if not cost_only:
-                H[np.arange(30), np.arange(30)] += tw ** 2
+                H[self._diag30] += tw ** 2
                 g[:30] += tw * r
         # finger twists towards zero
         r = q[self._twist] / c.twist_sigma
@@ -415,36 +449,38 @@ class LMSolver:
         r = (q[self._dip] - c.dip_pip_ratio * q[self._pip]) / c.dip_coupling_sigma
         cost += 0.5 * r @ r
         if not cost_only:
+            # each pair's residual row is k at the DIP, -ratio k at the PIP: its outer product
+            # and gradient written out (the pairs share no DOF)
             k = 1.0 / c.dip_coupling_sigma
-            for a, b, rr in zip(self._dip, self._pip, r):
-                row = np.zeros(n)
-                row[a], row[b] = k, -c.dip_pip_ratio * k
-                H += np.outer(row, row)
-                g += row * rr
+            kp = -c.dip_pip_ratio * k
+            dip, pip = self._dip, self._pip
+            H[dip, dip] += k * k
+            H[dip, pip] += k * kp
+            H[pip, dip] += kp * k
+            H[pip, pip] += kp * kp
+            g[dip] += k * r
+            g[pip] += kp * r
         # soft limits (the hard clamp keeps q inside; this keeps steps from pushing against it)
         over = np.maximum(q - self._hi, 0) + np.minimum(q - self._lo, 0)
         cost += 0.5 * np.sum((over / c.limit_sigma) ** 2)
         # interpenetration of neighbouring fingers
-        pts = self.model.joints(q)
-        P, Jp = scaled(np.array([pts[nm] for nm in _COLLISION_NAMES]), q, s), None
-        pos = {nm: i for i, nm in enumerate(_COLLISION_NAMES)}
-        if not cost_only and any(np.linalg.norm(P[pos[f"{a}_{j}"]] - P[pos[f"{b}_{j}"]]) < c.collision_min_m * s
-                                 for a, b, j in _COLLISION_PAIRS):
-            Jp = self.model.joint_jacobian(q, _COLLISION_NAMES)[1]   # only when some pair is close
-        for a, b, j in _COLLISION_PAIRS:
-            ia, ib = pos[f"{a}_{j}"], pos[f"{b}_{j}"]
-            d = P[ia] - P[ib]
-            dist = np.linalg.norm(d)
-            gap = c.collision_min_m * s - dist
-            if gap <= 0:
-                continue
-            r = gap / c.collision_sigma_m
-            cost += 0.5 * r * r
-            if not cost_only:
-                u = d / max(dist, 1e-9)
-                row = -(u @ (Jp[ia] - Jp[ib])) * np.r_[np.ones(3), np.full(27, s)] / c.collision_sigma_m
-                H[:30, :30] += np.outer(row, row)
-                g[:30] += row * r
+        P = scaled(self.model.joint_positions(q, self._collision_idx), q, s)
+        D = P[self._coll_a] - P[self._coll_b]                                   # (9, 3)
+        # |d| per pair as a (1, 3) @ (3, 1) product each: the same rounding as np.linalg.norm(d)
+        dist = np.sqrt((D[:, None, :] @ D[:, :, None])[:, 0, 0])
+        gaps = c.collision_min_m * s - dist
+        close = np.flatnonzero(gaps > 0)
+        if len(close):
+            Jp = None if cost_only else self.model.joint_jacobian(q, _COLLISION_NAMES)[1]
+            for i in close:
+                ia, ib = self._coll_a[i], self._coll_b[i]
+                r = gaps[i] / c.collision_sigma_m
+                cost += 0.5 * r * r
+                if not cost_only:
+                    u = D[i] / max(dist[i], 1e-9)
+                    row = -(u @ (Jp[ia] - Jp[ib])) * np.r_[np.ones(3), np.full(27, s)] / c.collision_sigma_m
+                    H[:30, :30] += np.outer(row, row)
+                    g[:30] += row * r
         if estimate_scale:
             r = (s - 1.0) / c.scale_sigma
             cost += 0.5 * r * r

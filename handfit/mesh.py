@@ -65,12 +65,25 @@ def vertex_face_matrix(n_vertices: int, triangles: np.ndarray) -> sp.csr_matrix:
 
 def vertex_normals(vertices: np.ndarray, triangles: np.ndarray, incidence: sp.csr_matrix | None = None) -> np.ndarray:
     """Area-weighted unit vertex normals. vertices (V, 3), triangles (F, 3). Returns (V, 3)."""
-    a, b, c = (vertices[triangles[:, i]] for i in range(3))
-    fn = np.cross(b - a, c - a)            # length = twice the area: area weighting for free
+    fn = face_normals(vertices[triangles])  # length = twice the area: area weighting for free
     if incidence is None:
         incidence = vertex_face_matrix(len(vertices), triangles)
     n = incidence @ fn
     return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+
+
+def face_normals(corners: np.ndarray) -> np.ndarray:
+    """(F, 3) (b - a) x (c - a) of triangles given by their corners (F, 3, 3): outward for
+    counter-clockwise corners, twice the area long. The cross product written out: the same
+    arithmetic as np.cross, without its overhead on small trailing axes."""
+    a = corners[:, 0]
+    e1 = corners[:, 1] - a
+    e2 = corners[:, 2] - a
+    fn = np.empty_like(e1)
+    fn[:, 0] = e1[:, 1] * e2[:, 2] - e1[:, 2] * e2[:, 1]
+    fn[:, 1] = e1[:, 2] * e2[:, 0] - e1[:, 0] * e2[:, 2]
+    fn[:, 2] = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
+    return fn
 
 
 def incident_faces(n_vertices: int, triangles: np.ndarray) -> np.ndarray:

@@ -13,6 +13,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+import scipy.sparse as sp
 
 from .anatomy import FINGERS, HandShape, default_anatomy
 from .mesh import vertex_face_matrix, vertex_normals
@@ -29,6 +30,8 @@ class _Posed:
     q: np.ndarray
     pose: Pose
     G: np.ndarray  # (20, 4, 4) bone2world @ inv(bone2world at rest): eq. 1's M_i M_i0^-1
+    G34: np.ndarray  # (20, 3, 4) its top three rows, contiguous
+    V: np.ndarray | None = None  # (V, 3) the whole skin at this pose, once asked for
 
 
 class HandModel:
@@ -58,8 +61,14 @@ class HandModel:
         self._incidence = vertex_face_matrix(len(self.rest_vertices), self.faces)
         # Per vertex and DOF, the weight of its bones that move with the DOF: (V, 30, 4) and (V, 30).
         dep = self.bone_weight[:, :, None] * self.skeleton.depends[self.bone_index]
-        self._dep = np.ascontiguousarray(dep.transpose(0, 2, 1))
+        self._dep_t = np.ascontiguousarray(dep)                  # (V, 4, 30)
         self._dep_sum = dep.sum(axis=1)
+        # The skinning weights as a sparse (V, 20) matrix, each row's entries in the order of the
+        # vertex's four bones: blending every vertex's transform is then one sparse product, with
+        # the same sums in the same order as the per-vertex blend in `points`.
+        n_v = len(self.rest_vertices)
+        self._weights = sp.csr_matrix((self.bone_weight.reshape(-1), self.bone_index.reshape(-1),
+                                       np.arange(0, 4 * n_v + 1, 4)), shape=(n_v, N_BONES))
         self._cache: _Posed | None = None
 
     # -- construction -------------------------------------------------------------------------
@@ -156,7 +165,7 @@ class HandModel:
             return c
         pose = self.skeleton.forward(q)
         G = pose.bone2world @ self._rest_inv
-        self._cache = _Posed(q=q.copy(), pose=pose, G=G)
+        self._cache = _Posed(q=q.copy(), pose=pose, G=G, G34=np.ascontiguousarray(G[:, :3, :]))
         return self._cache
 
     def _check_idx(self, idx) -> np.ndarray:
@@ -169,12 +178,6 @@ class HandModel:
             raise ValueError(f"idx out of range 0..{len(self.rest_vertices) - 1}")
         return idx
 
-    def _influence_positions(self, posed: _Posed, idx: np.ndarray) -> np.ndarray:
-        """(n, 4, 3): each point moved rigidly by each of its four bones (G_i v0)."""
-        G = posed.G[:, :3, :][self.bone_index[idx]]             # (n, 4, 3, 4)
-        v0 = self._rest_h[idx]                                  # (n, 4)
-        return (G @ v0[:, None, :, None])[..., 0]
-
     def points(self, q, idx=None) -> np.ndarray:
         """Skinned positions of the vertices idx (eq. 1). Returns (n, 3) metres, world frame.
 
@@ -182,10 +185,22 @@ class HandModel:
         2. v = sum_i w_i G_i v0 over the vertex's (at most four) bones.
         """
         posed = self._posed(q)
+        if idx is None:
+            return self._skin(posed).copy()
         idx = self._check_idx(idx)
+        if posed.V is not None:             # the whole skin is known at this pose already
+            return posed.V[idx]
         # Blend the transforms first (one 3x4 per vertex), then apply: cheaper than four points.
-        G = np.einsum("nk,nkij->nij", self.bone_weight[idx], posed.G[self.bone_index[idx]][:, :, :3, :])
+        G = np.einsum("nk,nkij->nij", self.bone_weight[idx], posed.G34[self.bone_index[idx]])
         return np.einsum("nij,nj->ni", G, self._rest_h[idx])
+
+    def _skin(self, posed: _Posed) -> np.ndarray:
+        """(V, 3) the whole skin at a posed cache entry (kept there; callers must not modify it).
+        The same arithmetic as `points`, the blend as one sparse product."""
+        if posed.V is None:
+            G = (self._weights @ posed.G34.reshape(N_BONES, 12)).reshape(-1, 3, 4)
+            posed.V = np.einsum("nij,nj->ni", G, self._rest_h)
+        return posed.V
 
     def vertices(self, q) -> np.ndarray:
         """(V, 3) the whole skin at pose q, metres, world frame."""
@@ -202,6 +217,17 @@ class HandModel:
     def joints(self, q) -> dict[str, np.ndarray]:
         """Named joint centres at pose q: name -> (3,) metres (wrist, *_mcp, *_pip, ..., *_tip)."""
         return dict(self._posed(q).pose.points)
+
+    def joint_index(self, name: str) -> int:
+        """The row of joint centre `name` in `joint_positions` (see `joints`)."""
+        names = self.skeleton.joint_names
+        if name not in names:
+            raise ValueError(f"unknown joint name {name!r}")
+        return names.index(name)
+
+    def joint_positions(self, q, idx) -> np.ndarray:
+        """(n, 3) the joint centres idx (`joint_index` of their names) at pose q, metres."""
+        return self._posed(q).pose.point_array[idx]
 
     def joint_jacobian(self, q, names) -> tuple[np.ndarray, np.ndarray]:
         """Positions and Jacobians of named joint centres (see `joints`).
@@ -237,16 +263,18 @@ class HandModel:
         posed = self._posed(q)
         idx = self._check_idx(idx)
         pose = posed.pose
-        x = self._influence_positions(posed, idx)                  # (n, 4, 3)
-        S = self._dep[idx] @ x                                      # (n, 30, 3)
+        # Steps 1 and 3 with the coordinate axis before the DOF axis ((n, 3, 30) rather than
+        # (n, 30, 3)): the same products, on rows long enough for numpy to be quick.
+        xt = np.einsum("nkij,nj->nik", posed.G34[self.bone_index[idx]], self._rest_h[idx])   # (n, 3, 4)
+        S = xt @ self._dep_t[idx]                                   # (n, 3, 30)
         W = self._dep_sum[idx]                                      # (n, 30)
-        rel = S - W[:, :, None] * pose.origins[None]
+        rel = S - W[:, None, :] * np.ascontiguousarray(pose.origins.T)[None]
         a = pose.axes
         J = np.empty((len(idx), 3, N_DOF))
         # omega x rel, written out (np.cross is several times slower on small trailing axes)
-        J[:, 0] = a[:, 1] * rel[:, :, 2] - a[:, 2] * rel[:, :, 1]
-        J[:, 1] = a[:, 2] * rel[:, :, 0] - a[:, 0] * rel[:, :, 2]
-        J[:, 2] = a[:, 0] * rel[:, :, 1] - a[:, 1] * rel[:, :, 0]
+        J[:, 0] = a[:, 1] * rel[:, 2] - a[:, 2] * rel[:, 1]
+        J[:, 1] = a[:, 2] * rel[:, 0] - a[:, 0] * rel[:, 2]
+        J[:, 2] = a[:, 0] * rel[:, 1] - a[:, 1] * rel[:, 0]
         pr = ~pose.is_revolute
         J[:, :, pr] = W[:, None, pr] * a[pr].T[None]
         return J

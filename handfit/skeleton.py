@@ -179,6 +179,51 @@ class Skeleton:
                 dep[c.dofs[:k]] = True
                 self.joint_depends[nm] = dep
         self.S = np.diag([-1.0, 1.0, 1.0, 1.0]) if self.mirror else np.eye(4)
+        self._batch_fingers()
+
+    def _batch_fingers(self) -> None:
+        """Index arrays that let `forward` walk the five finger chains side by side.
+
+        Step j of the walk multiplies every chain's frame by its j-th joint transform; the thumb,
+        one joint shorter, multiplies by the identity in its last step (exact: x*1 + 0*y = x).
+        frames[k, c] is then chain c's D-H frame k (0 = the mount).
+        """
+        fingers = self.chains[1:]
+        n_steps = max(len(c.joints) for c in fingers)
+        first = len(self.chains[0].joints)
+        identity = sum(len(c.joints) for c in self.chains)      # an extra slot after the 30 joints
+        step_t = np.full((n_steps, len(fingers)), identity)
+        dof_k, dof_c, dof_i = [], [], []
+        k = first
+        for ci, c in enumerate(fingers):
+            for j, d in enumerate(c.dofs):
+                step_t[j, ci] = k
+                k += 1
+                dof_k.append(j)
+                dof_c.append(ci)
+                dof_i.append(d)
+        self._step_t = step_t
+        self._identity_slot = identity
+        self._mounts = np.array([c.mount for c in fingers])
+        self._finger_dof = (np.array(dof_i), np.array(dof_k), np.array(dof_c))
+        bone_i, bone_k, bone_c = [], [], []
+        for ci, c in enumerate(fingers):
+            for kk, b in c.bone_at_frame.items():
+                bone_i.append(b)
+                bone_k.append(kk)
+                bone_c.append(ci)
+        self._finger_bone = (np.array(bone_i), np.array(bone_k), np.array(bone_c))
+        # Joint centres in the order of the former per-chain walk (wrist first, then each chain's
+        # frames in order), so that Pose.points keeps its key order.
+        names, pk, pc = [], [], []
+        for ci, c in enumerate(fingers):
+            for kk in sorted(c.point_names):
+                names.append(c.point_names[kk])
+                pk.append(kk)
+                pc.append(ci)
+        self._point_names = ["wrist"] + names
+        self._finger_point = (np.array(pk), np.array(pc))
+        self._is_rev_dofs = self._is_rev_dof()
 
     # -- forward kinematics --------------------------------------------------------------------
     def forward(self, q: np.ndarray) -> "Pose":
@@ -188,41 +233,44 @@ class Skeleton:
         (30, 3) each, and named joint positions.
         """
         q = np.asarray(q, dtype=float)
-        # 1. every joint's D-H transform at once (eq. 2).
+        # 1. every joint's D-H transform at once (eq. 2), and an identity after them.
         qj = q[self._dof_of_joint]
-        T = dh_matrices(self._theta0 + np.where(self._is_rev, qj, 0.0),
-                        self._d0 + np.where(self._is_rev, 0.0, qj), self._a, self._alpha)
+        T = np.empty((len(qj) + 1, 4, 4))
+        T[:-1] = dh_matrices(self._theta0 + np.where(self._is_rev, qj, 0.0),
+                             self._d0 + np.where(self._is_rev, 0.0, qj), self._a, self._alpha)
+        T[-1] = np.eye(4)
         bones = np.empty((N_BONES, 4, 4))
         axes = np.empty((N_DOF, 3))
         origins = np.empty((N_DOF, 3))
-        points = {}
-        k = 0
         # 2. the palm chain in the world; then the palm's base frame (with the mirror for a left hand).
         palm = self.chains[0]
         F = palm.mount
-        for j, d in enumerate(palm.dofs):
+        for k, d in enumerate(palm.dofs):
             axes[d], origins[d] = F[:3, 2], F[:3, 3]
             F = F @ T[k]
-            k += 1
         palm2world = F @ self.palm_tool @ self.S
         bones[0] = palm2world
-        points["wrist"] = palm2world[:3, 3].copy()
+        # 3. the five finger chains from the palm's base frame, side by side: frames[k, c] is
+        # chain c's D-H frame k.
+        n_steps = len(self._step_t)
+        frames = np.empty((n_steps + 1, len(self._mounts), 4, 4))
+        frames[0] = palm2world @ self._mounts
+        for j in range(n_steps):
+            frames[j + 1] = frames[j] @ T[self._step_t[j]]
         # A reflected frame turns rotations the other way: dx/dq = -z x (x - o) for the left hand.
         sign = -1.0 if self.mirror else 1.0
-        # 3. each finger chain from the palm's base frame.
-        for c in self.chains[1:]:
-            F = palm2world @ c.mount
-            if 0 in c.point_names:
-                points[c.point_names[0]] = F[:3, 3].copy()
-            for j, d in enumerate(c.dofs):
-                axes[d], origins[d] = sign * F[:3, 2], F[:3, 3]
-                F = F @ T[k]
-                k += 1
-                if j + 1 in c.bone_at_frame:
-                    bones[c.bone_at_frame[j + 1]] = F
-                if j + 1 in c.point_names:
-                    points[c.point_names[j + 1]] = F[:3, 3].copy()
-        return Pose(bone2world=bones, axes=axes, origins=origins, is_revolute=self._is_rev_dof(), points=points)
+        di, dk, dc = self._finger_dof
+        axes[di] = sign * frames[dk, dc, :3, 2]
+        origins[di] = frames[dk, dc, :3, 3]
+        bi, bk, bc = self._finger_bone
+        bones[bi] = frames[bk, bc]
+        pk, pc = self._finger_point
+        P = np.empty((len(self._point_names), 3))
+        P[0] = palm2world[:3, 3]
+        P[1:] = frames[pk, pc, :3, 3]
+        points = dict(zip(self._point_names, P))
+        return Pose(bone2world=bones, axes=axes, origins=origins, is_revolute=self._is_rev_dofs.copy(),
+                    points=points, point_array=P)
 
     def _is_rev_dof(self) -> np.ndarray:
         out = np.ones(N_DOF, dtype=bool)
@@ -236,7 +284,8 @@ class Pose:
 
     bone2world: (20, 4, 4); axes: (30, 3) unit world direction of each DOF's axis (revolute) or
     of its translation (prismatic), sign included so that d(point)/dq = axis x (point - origin);
-    origins: (30, 3) a point on each axis; is_revolute: (30,) bool; points: joint name -> (3,).
+    origins: (30, 3) a point on each axis; is_revolute: (30,) bool; points: joint name -> (3,)
+    (rows of point_array).
     """
 
     bone2world: np.ndarray
@@ -244,3 +293,4 @@ class Pose:
     origins: np.ndarray
     is_revolute: np.ndarray
     points: dict[str, np.ndarray]
+    point_array: np.ndarray | None = None   # (n, 3) the same points, in the dict's order
