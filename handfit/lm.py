@@ -26,7 +26,8 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from .fitdata import HandData, pixels_of, visible_vertices
-from .mesh import distance_to_triangles, face_normals, incident_faces, nearest_incident_face, vertex_normals
+from .mesh import (distance_to_triangles, face_centroids, face_normals, incident_faces, nearest_incident_face,
+                   vertex_normals)
 from .model import HandModel
 
 # Neighbouring fingers: their PIP, DIP and tip centres must stay a finger's width apart.
@@ -187,34 +188,35 @@ class LMSolver:
             # measurement has its partner among these. The model->data pairs use the subset that
             # faces the camera clearly (`strict`), since a sensor loses grazing surface.
             vis, nx, dist = visible_vertices(V, N, K, min_facing=-0.05, with_facing=True)
-            Vv = V[vis]
+            # (np.take / compress: the same rows as fancy indexing, several times quicker)
+            Vv = V.take(vis, axis=0)
             uv = pixels_of(Vv, K)
             if data.background is not None:     # a fingertip on the desk was cut away with it
                 keep = data.background.observable(Vv, K, uv=uv)
-                vis, Vv, uv = vis[keep], Vv[keep], uv[keep]
+                vis, Vv, uv = vis[keep], Vv.compress(keep, axis=0), uv.compress(keep, axis=0)
             keep = data.in_image(Vv, K, uv=uv)
-            vis, Vv = vis[keep], Vv[keep]
+            vis, Vv = vis[keep], Vv.compress(keep, axis=0)
             if len(vis) < 20:
                 break
-            Nv = N[vis]
+            Nv = N.take(vis, axis=0)
             facing = -nx[vis] / dist[vis]
             strict = np.flatnonzero(facing > c.min_facing)
             if len(strict) > c.model_samples:
                 strict = np.sort(rng.choice(strict, c.model_samples, replace=False))
             # 2. model -> data: every clearly visible vertex.
-            d1, j1 = data.tree.query(Vv[strict])
+            d1, j1 = data.tree.query(Vv.take(strict, axis=0))
             history.append(float(np.mean(d1)))
             ok1 = d1 < c.max_pair_m
             if c.normal_agreement > -1.0:       # a partner on another finger faces another way
-                ok1 &= np.einsum("ij,ij->i", Nv[strict], data.normals[j1]) > c.normal_agreement
+                ok1 &= np.einsum("ij,ij->i", Nv.take(strict, axis=0), data.normals.take(j1, axis=0)) > c.normal_agreement
             if data.boundary is not None:        # an outline point is nobody's true partner
                 ok1 &= ~data.boundary[j1]
             # 3. data -> model.
             ds = rng.choice(len(data.points), min(c.data_samples, len(data.points)), replace=False)
-            d2, k2 = cKDTree(Vv).query(data.points[ds])
+            d2, k2 = cKDTree(Vv).query(data.points.take(ds, axis=0))
             ok2 = d2 < c.max_pair_m
             if c.normal_agreement > -1.0:
-                ok2 &= np.einsum("ij,ij->i", Nv[k2], data.normals[ds]) > c.normal_agreement
+                ok2 &= np.einsum("ij,ij->i", Nv.take(k2, axis=0), data.normals.take(ds, axis=0)) > c.normal_agreement
             stats = (float(np.mean(d1 < c.inlier_m)), float(np.mean(d2 < c.inlier_m)))
             if it == n_iter or (it == n_iter - 1 and not final_pairs):
                 observed = self._finger_observed(data, V, vis)
@@ -244,16 +246,16 @@ class LMSolver:
                 if not optimise_fingers(it):
                     A_sil[:, 6:30] = 0.0
             pj, pd = j1[ok1], ds[ok2]
-            P_d = data.points[pd]
-            target = np.concatenate([data.points[pj], P_d])
+            P_d = data.points.take(pd, axis=0)
+            target = np.concatenate([data.points.take(pj, axis=0), P_d])
             idx = vis[rows]
-            J = Jv[row_of]
+            J = Jv.take(row_of, axis=0)
             # Residual metric: the full offset, with its component along the surface normal
             # weighted 1 and the tangential part `tangent_weight`. Pure point-to-plane lets a
             # point slide along its plane: a model too small (or a finger too short) is then not
             # pulled out to the edge of the data, while the silhouette keeps pushing it in.
             # Normals from the model, not the data: depth noise makes data normals unreliable.
-            nrm = N[idx]
+            nrm = N.take(idx, axis=0)
             # Data->model pairs are point-to-plane only: a measurement's nearest vertex is a few
             # millimetres off along the surface by the mesh's sampling alone, and near the outline
             # always inwards, which would shrink the hand.
@@ -268,9 +270,8 @@ class LMSolver:
             n1 = int(ok1.sum())
             d_surf = d2[ok2]
             if len(pd):
-                corners = V[m.faces]                                            # (F, 3, 3)
-                face = nearest_incident_face(P_d, idx[n1:], corners.mean(axis=1), self._incident)
-                tri = corners[face]
+                face = nearest_incident_face(P_d, idx[n1:], face_centroids(V, m.faces), self._incident)
+                tri = V.take(m.faces.take(face, axis=0), axis=0)                # (n, 3, 3)
                 fn = face_normals(tri)
                 nrm[n1:] = fn / np.maximum(np.linalg.norm(fn, axis=1, keepdims=True), 1e-12)
                 d_surf = distance_to_triangles(P_d, tri[:, 0], tri[:, 1], tri[:, 2])
@@ -278,7 +279,7 @@ class LMSolver:
             tw = np.sqrt(np.concatenate([np.full(n1, c.tangent_weight), d2m_tw]))
             M = tw[:, None, None] * np.eye(3) + (1.0 - tw)[:, None, None] * nrm[:, :, None] * nrm[:, None, :]
             A = (M @ J).reshape(-1, n_par) / c.sigma_m                                  # (3p, n_par)
-            e = np.einsum("nij,nj->ni", M, Vv[rows] - target) / c.sigma_m               # (p, 3)
+            e = np.einsum("nij,nj->ni", M, Vv.take(rows, axis=0) - target) / c.sigma_m   # (p, 3)
             w = np.repeat(_huber(np.linalg.norm(e, axis=1), c.huber_m / c.sigma_m), 3)
             r = e.reshape(-1)
             H = (A * w[:, None]).T @ A
@@ -308,9 +309,10 @@ class LMSolver:
                 # The whole skin at the trial pose: its paired and silhouette points are rows of
                 # it, and when the step is taken the next pairing starts from it.
                 V_new = scaled(m._skin(m._posed(q_new)), q_new, s_new)
-                rn = np.einsum("nij,nj->ni", M, V_new[vp][row_of] - target).reshape(-1) / c.sigma_m
+                rn = np.einsum("nij,nj->ni", M, V_new.take(idx, axis=0) - target).reshape(-1) / c.sigma_m
                 cost_new = (0.5 * np.sum(w * rn * rn) + self._priors(q_new, s_new, q_prev, estimate_scale, cost_only=True)
-                            + (0.0 if sil_idx is None else self._outside_terms(data, V_new[sil_idx], K, rows=False)[1]))
+                            + (0.0 if sil_idx is None else
+                               self._outside_terms(data, V_new.take(sil_idx, axis=0), K, rows=False)[1]))
                 if cost_new <= cost:
                     accepted += 1
                     q, s = q_new, s_new
@@ -339,11 +341,11 @@ class LMSolver:
         """(n, 3, n_par) dx/d(q, s) of the scaled hand at the vertices idx: the model Jacobian
         with every column but the translation's times s, and for n_par = 31 the scale's column
         x_1 - t (V1: the unscaled skin at q)."""
+        m = self.model
         J = np.empty((len(idx), 3, n_par))
-        J[:, :, :30] = self.model.jacobian(q, idx)
-        J[:, :, 3:30] *= s
+        m._fill_jacobian(m._posed(q), idx, J[:, :, :30], scale=s)
         if n_par == 31:
-            J[:, :, 30] = V1[idx] - q[:3]
+            J[:, :, 30] = V1.take(idx, axis=0) - q[:3]
         return J
 
     def _silhouette_sample(self, data, V, K, rng):
@@ -356,7 +358,7 @@ class LMSolver:
         m = self.model
         idx = rng.choice(len(V), min(c.silhouette_samples, len(V)), replace=False)
         idx = np.union1d(idx, m.fingertip_index)
-        rows, _ = self._outside_terms(data, V[idx], K)
+        rows, _ = self._outside_terms(data, V.take(idx, axis=0), K)
         if rows is None:
             return None
         keep, dirs, r = rows

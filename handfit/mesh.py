@@ -65,11 +65,30 @@ def vertex_face_matrix(n_vertices: int, triangles: np.ndarray) -> sp.csr_matrix:
 
 def vertex_normals(vertices: np.ndarray, triangles: np.ndarray, incidence: sp.csr_matrix | None = None) -> np.ndarray:
     """Area-weighted unit vertex normals. vertices (V, 3), triangles (F, 3). Returns (V, 3)."""
-    fn = face_normals(vertices[triangles])  # length = twice the area: area weighting for free
+    # Face normals, twice the area long (area weighting for free); each coordinate computed on
+    # its own contiguous row (the same arithmetic as np.cross, several times quicker).
+    (ax, ay, az), (bx, by, bz), (cx, cy, cz) = _corner_coordinates(vertices, triangles)
+    e1x, e1y, e1z = bx - ax, by - ay, bz - az
+    e2x, e2y, e2z = cx - ax, cy - ay, cz - az
+    fn = np.stack([e1y * e2z - e1z * e2y, e1z * e2x - e1x * e2z, e1x * e2y - e1y * e2x], axis=1)
     if incidence is None:
         incidence = vertex_face_matrix(len(vertices), triangles)
     n = incidence @ fn
-    return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+    length = np.sqrt(n[:, 0] * n[:, 0] + n[:, 1] * n[:, 1] + n[:, 2] * n[:, 2])
+    return n / np.maximum(length, 1e-12)[:, None]
+
+
+def face_centroids(vertices: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    """(F, 3) the mean of each triangle's corners. vertices (V, 3), triangles (F, 3)."""
+    (ax, ay, az), (bx, by, bz), (cx, cy, cz) = _corner_coordinates(vertices, triangles)
+    return np.stack([(ax + bx + cx) / 3.0, (ay + by + cy) / 3.0, (az + bz + cz) / 3.0], axis=1)
+
+
+def _corner_coordinates(vertices: np.ndarray, triangles: np.ndarray):
+    """((x, y, z) of corner 0, of corner 1, of corner 2), each (F,) contiguous."""
+    coords = np.ascontiguousarray(vertices.T)
+    corners = np.ascontiguousarray(triangles.T)
+    return [[coords[k][corners[i]] for k in range(3)] for i in range(3)]
 
 
 def face_normals(corners: np.ndarray) -> np.ndarray:
@@ -103,8 +122,8 @@ def nearest_incident_face(points: np.ndarray, vertex: np.ndarray, centroids: np.
     """For points (n, 3) each paired with a mesh vertex (n,), the face around that vertex whose
     centroid (centroids: (F, 3)) is nearest the point, (n,) int: the facet the point lies on, for
     a point near a flat-shaded surface. incident: `incident_faces` of the mesh."""
-    cand = incident[vertex]                                              # (n, deg)
-    diff = centroids[np.maximum(cand, 0)] - points[:, None]              # (n, deg, 3)
+    cand = incident.take(vertex, axis=0)                                 # (n, deg)
+    diff = centroids.take(np.maximum(cand, 0), axis=0) - points[:, None]  # (n, deg, 3)
     d = np.einsum("ndk,ndk->nd", diff, diff)
     d[cand < 0] = np.inf
     return cand[np.arange(len(cand)), np.argmin(d, axis=1)]
@@ -122,7 +141,9 @@ def distance_to_triangles(points: np.ndarray, a: np.ndarray, b: np.ndarray, c: n
     t = np.clip((d11 * w2 - d12 * w1) / det, 0.0, 1.0)
     over = s + t > 1.0
     s[over], t[over] = s[over] / (s[over] + t[over]), t[over] / (s[over] + t[over])
-    return np.linalg.norm(w - s[:, None] * e1 - t[:, None] * e2, axis=1)
+    off = w - s[:, None] * e1 - t[:, None] * e2
+    x, y, z = off.T
+    return np.sqrt(x * x + y * y + z * z)        # np.linalg.norm(off, axis=1), quicker
 
 
 def catmull_clark(quads: np.ndarray, n_vertices: int) -> tuple[sp.csr_matrix, np.ndarray]:

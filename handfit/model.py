@@ -70,6 +70,8 @@ class HandModel:
         self._weights = sp.csr_matrix((self.bone_weight.reshape(-1), self.bone_index.reshape(-1),
                                        np.arange(0, 4 * n_v + 1, 4)), shape=(n_v, N_BONES))
         self._cache: _Posed | None = None
+        # `_fill_jacobian` relies on the DOF order: three translations, then rotations.
+        assert not self.skeleton._is_rev_dof()[:3].any() and self.skeleton._is_rev_dof()[3:].all()
 
     # -- construction -------------------------------------------------------------------------
     @classmethod
@@ -189,10 +191,11 @@ class HandModel:
             return self._skin(posed).copy()
         idx = self._check_idx(idx)
         if posed.V is not None:             # the whole skin is known at this pose already
-            return posed.V[idx]
+            return posed.V.take(idx, axis=0)
         # Blend the transforms first (one 3x4 per vertex), then apply: cheaper than four points.
-        G = np.einsum("nk,nkij->nij", self.bone_weight[idx], posed.G34[self.bone_index[idx]])
-        return np.einsum("nij,nj->ni", G, self._rest_h[idx])
+        G = np.einsum("nk,nkij->nij", self.bone_weight.take(idx, axis=0),
+                      posed.G34.take(self.bone_index.take(idx, axis=0), axis=0))
+        return np.einsum("nij,nj->ni", G, self._rest_h.take(idx, axis=0))
 
     def _skin(self, posed: _Posed) -> np.ndarray:
         """(V, 3) the whole skin at a posed cache entry (kept there; callers must not modify it).
@@ -262,19 +265,31 @@ class HandModel:
         """
         posed = self._posed(q)
         idx = self._check_idx(idx)
+        J = np.empty((len(idx), 3, N_DOF))
+        self._fill_jacobian(posed, idx, J)
+        return J
+
+    def _fill_jacobian(self, posed: _Posed, idx: np.ndarray, J: np.ndarray, scale: float | None = None) -> None:
+        """`jacobian` into J (n, 3, 30) (a view will do), its revolute columns times `scale` if
+        given (the hand scaled about its wrist). idx unchecked: for the solvers' inner loops."""
         pose = posed.pose
         # Steps 1 and 3 with the coordinate axis before the DOF axis ((n, 3, 30) rather than
-        # (n, 30, 3)): the same products, on rows long enough for numpy to be quick.
-        xt = np.einsum("nkij,nj->nik", posed.G34[self.bone_index[idx]], self._rest_h[idx])   # (n, 3, 4)
-        S = xt @ self._dep_t[idx]                                   # (n, 3, 30)
-        W = self._dep_sum[idx]                                      # (n, 30)
-        rel = S - W[:, None, :] * np.ascontiguousarray(pose.origins.T)[None]
+        # (n, 30, 3)): the same products, on rows long enough for numpy to be quick. np.take:
+        # the same rows as fancy indexing, several times quicker.
+        xt = np.einsum("nkij,nj->nik", posed.G34.take(self.bone_index.take(idx, axis=0), axis=0),
+                       self._rest_h.take(idx, axis=0))                             # (n, 3, 4)
+        S = xt @ self._dep_t.take(idx, axis=0)                                     # (n, 3, 30)
+        W = self._dep_sum.take(idx, axis=0)                                        # (n, 30)
+        # The three translations (prismatic, DOFs 0-2) first, then the revolute DOFs 3-29.
         a = pose.axes
-        J = np.empty((len(idx), 3, N_DOF))
+        J[:, :, :3] = W[:, None, :3] * a[:3].T[None]
+        rel = S[:, :, 3:] - W[:, None, 3:] * np.ascontiguousarray(pose.origins[3:].T)[None]
+        ar = a[3:]
         # omega x rel, written out (np.cross is several times slower on small trailing axes)
-        J[:, 0] = a[:, 1] * rel[:, 2] - a[:, 2] * rel[:, 1]
-        J[:, 1] = a[:, 2] * rel[:, 0] - a[:, 0] * rel[:, 2]
-        J[:, 2] = a[:, 0] * rel[:, 1] - a[:, 1] * rel[:, 0]
-        pr = ~pose.is_revolute
-        J[:, :, pr] = W[:, None, pr] * a[pr].T[None]
-        return J
+        for k, (i, j) in enumerate(((1, 2), (2, 0), (0, 1))):
+            col = ar[:, i] * rel[:, j]
+            col -= ar[:, j] * rel[:, i]
+            if scale is None:
+                J[:, k, 3:] = col
+            else:
+                np.multiply(col, scale, out=J[:, k, 3:])
