@@ -117,9 +117,9 @@ class Background:
         u = np.rint(uv[:, 0]).astype(np.int64)
         v = np.rint(uv[:, 1]).astype(np.int64)
         inside = (u >= 0) & (u < W) & (v >= 0) & (v < H)
-        out = np.zeros(len(uv))
-        out[inside] = self.depth[v[inside], u[inside]]
-        return out
+        # one flat index into the image (pixel 0 stands in outside, and is masked out)
+        flat = np.where(inside, v * W + u, 0)
+        return np.where(inside, self.depth.ravel().take(flat), 0.0).astype(np.float64)
 
     def observable(self, X: np.ndarray, K: np.ndarray, uv: np.ndarray | None = None) -> np.ndarray:
         """(n, 3) camera-frame points -> (n,) bool: far enough in front of the background.
@@ -252,7 +252,7 @@ def visible_vertices(V: np.ndarray, N: np.ndarray, K: np.ndarray, cell_px: float
 
 def _visible(V, nx, dist, K, cell_px, tolerance_m, min_facing) -> np.ndarray:
     facing = np.flatnonzero(nx < -min_facing * dist)
-    P = V[facing]
+    P = V.take(facing, axis=0)
     z = P[:, 2]
     ok = z > 1e-3
     facing, P, z = facing[ok], P[ok], z[ok]

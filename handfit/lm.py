@@ -112,6 +112,15 @@ def _huber(r: np.ndarray, h: float) -> np.ndarray:
     return np.where(a <= h, 1.0, h / np.maximum(a, 1e-12))
 
 
+def _unique_small(values: np.ndarray, n: int):
+    """np.unique(values, return_inverse=True) for values (k,) int in 0..n-1, by a mask of n:
+    (sorted unique values, index of each value among them)."""
+    present = np.zeros(n, dtype=bool)
+    present[values] = True
+    rank = np.cumsum(present) - 1
+    return np.flatnonzero(present), rank[values]
+
+
 class LMSolver:
     """Levenberg-Marquardt fitting of one HandModel to one hand's data (see the module doc)."""
 
@@ -180,7 +189,8 @@ class LMSolver:
         V_next = None     # the skin of an accepted step's pose, scaled, from its cost check
         for it in range(n_iter + (1 if final_pairs else 0)):
             # 1. the posed hand and what the camera sees of it.
-            V1 = m._skin(m._posed(q))       # the model's cached skin: read only
+            posed = m._posed(q)
+            V1 = m._skin(posed)             # the model's cached skin: read only
             V = scaled(V1, q, s) if V_next is None else V_next
             V_next = None
             N = vertex_normals(V1, m.faces, m._incidence)
@@ -226,10 +236,10 @@ class LMSolver:
             rows = np.concatenate([strict[ok1], k2[ok2]])      # into vis
             # The Jacobian of the paired vertices only (each once), not of all visible ones, and
             # of the silhouette's sample in the same call.
-            paired, row_of = np.unique(rows, return_inverse=True)
+            paired, row_of = _unique_small(rows, len(vis))
             vp = vis[paired]
             sil = self._silhouette_sample(data, V, K, rng)
-            J_all = self._jacobian(q, s, V1, vp if sil is None else np.concatenate([vp, sil[0]]), n_par)
+            J_all = self._jacobian(posed, q, s, V1, vp if sil is None else np.concatenate([vp, sil[0]]), n_par)
             Jv = J_all[:len(vp)]
             if not optimise_fingers(it):
                 Jv[:, :, 6:30] = 0.0
@@ -290,7 +300,7 @@ class LMSolver:
                 g += A_sil.T @ r_sil
                 cost += 0.5 * r_sil @ r_sil
             # 4. priors.
-            Hp, gp, cp = self._priors(q, s, q_prev, estimate_scale)
+            Hp, gp, cp = self._priors(q, s, q_prev, estimate_scale, posed=posed)
             H += Hp
             g += gp
             cost += cp
@@ -308,9 +318,10 @@ class LMSolver:
                     break
                 # The whole skin at the trial pose: its paired and silhouette points are rows of
                 # it, and when the step is taken the next pairing starts from it.
-                V_new = scaled(m._skin(m._posed(q_new)), q_new, s_new)
+                posed_new = m._posed(q_new)
+                V_new = scaled(m._skin(posed_new), q_new, s_new)
                 rn = np.einsum("nij,nj->ni", M, V_new.take(idx, axis=0) - target).reshape(-1) / c.sigma_m
-                cost_new = (0.5 * np.sum(w * rn * rn) + self._priors(q_new, s_new, q_prev, estimate_scale, cost_only=True)
+                cost_new = (0.5 * np.sum(w * rn * rn) + self._priors(q_new, s_new, q_prev, estimate_scale, cost_only=True, posed=posed_new)
                             + (0.0 if sil_idx is None else
                                self._outside_terms(data, V_new.take(sil_idx, axis=0), K, rows=False)[1]))
                 if cost_new <= cost:
@@ -337,13 +348,13 @@ class LMSolver:
         seen = np.bincount(self._tip_group[tips][np.isfinite(d)], minlength=5)
         return np.clip(seen / (self.cfg.observed_fraction * self._tip_group_size), 0.0, 1.0)
 
-    def _jacobian(self, q, s, V1, idx, n_par):
+    def _jacobian(self, posed, q, s, V1, idx, n_par):
         """(n, 3, n_par) dx/d(q, s) of the scaled hand at the vertices idx: the model Jacobian
         with every column but the translation's times s, and for n_par = 31 the scale's column
         x_1 - t (V1: the unscaled skin at q)."""
         m = self.model
         J = np.empty((len(idx), 3, n_par))
-        m._fill_jacobian(m._posed(q), idx, J[:, :, :30], scale=s)
+        m._fill_jacobian(posed, idx, J[:, :, :30], scale=s)
         if n_par == 31:
             J[:, :, 30] = V1.take(idx, axis=0) - q[:3]
         return J
@@ -357,7 +368,10 @@ class LMSolver:
             return None
         m = self.model
         idx = rng.choice(len(V), min(c.silhouette_samples, len(V)), replace=False)
-        idx = np.union1d(idx, m.fingertip_index)
+        mask = np.zeros(len(V), dtype=bool)
+        mask[idx] = True
+        mask[m.fingertip_index] = True
+        idx = np.flatnonzero(mask)          # np.union1d(idx, fingertips), quicker
         rows, _ = self._outside_terms(data, V.take(idx, axis=0), K)
         if rows is None:
             return None
@@ -425,8 +439,9 @@ class LMSolver:
             return None, cost
         return (np.concatenate(keeps), np.concatenate(dirs), r), cost
 
-    def _priors(self, q, s, q_prev, estimate_scale, cost_only=False):
-        """Prior residuals as (H, g, cost) additions, or the cost alone."""
+    def _priors(self, q, s, q_prev, estimate_scale, cost_only=False, posed=None):
+        """Prior residuals as (H, g, cost) additions, or the cost alone. posed: the model's
+        posed cache entry at q, when the caller has it."""
         c = self.cfg
         n = 31 if estimate_scale else 30
         if not cost_only:
@@ -466,7 +481,11 @@ class LMSolver:
         over = np.maximum(q - self._hi, 0) + np.minimum(q - self._lo, 0)
         cost += 0.5 * np.sum((over / c.limit_sigma) ** 2)
         # interpenetration of neighbouring fingers
-        P = scaled(self.model.joint_positions(q, self._collision_idx), q, s)
+        if posed is None:
+            P = self.model.joint_positions(q, self._collision_idx)
+        else:
+            P = posed.pose.point_array.take(self._collision_idx, axis=0)
+        P = scaled(P, q, s)
         D = P[self._coll_a] - P[self._coll_b]                                   # (9, 3)
         # |d| per pair as a (1, 3) @ (3, 1) product each: the same rounding as np.linalg.norm(d)
         dist = np.sqrt((D[:, None, :] @ D[:, :, None])[:, 0, 0])

@@ -224,6 +224,11 @@ class Skeleton:
         self._point_names = ["wrist"] + names
         self._finger_point = (np.array(pk), np.array(pc))
         self._is_rev_dofs = self._is_rev_dof()
+        # dh_matrices' entries that do not depend on q: row 2 (0, sin alpha, cos alpha), row 3.
+        self._cos_alpha, self._sin_alpha = np.cos(self._alpha), np.sin(self._alpha)
+        const = np.zeros((len(self._alpha), 16))
+        const[:, 9], const[:, 10], const[:, 15] = self._sin_alpha, self._cos_alpha, 1.0
+        self._dh_constant = const
 
     # -- forward kinematics --------------------------------------------------------------------
     def forward(self, q: np.ndarray) -> "Pose":
@@ -233,12 +238,20 @@ class Skeleton:
         (30, 3) each, and named joint positions.
         """
         q = np.asarray(q, dtype=float)
-        # 1. every joint's D-H transform at once (eq. 2), and an identity after them.
-        qj = q[self._dof_of_joint]
-        T = np.empty((len(qj) + 1, 4, 4))
-        T[:-1] = dh_matrices(self._theta0 + np.where(self._is_rev, qj, 0.0),
-                             self._d0 + np.where(self._is_rev, 0.0, qj), self._a, self._alpha)
-        T[-1] = np.eye(4)
+        # 1. every joint's D-H transform at once (eq. 2; dh_matrices' arithmetic, with the
+        # constant alpha terms computed once), and an identity after them.
+        qj = q.take(self._dof_of_joint)
+        theta = self._theta0 + np.where(self._is_rev, qj, 0.0)
+        d = self._d0 + np.where(self._is_rev, 0.0, qj)
+        ct, st = np.cos(theta), np.sin(theta)
+        ca, sa, a = self._cos_alpha, self._sin_alpha, self._a
+        T = np.empty((len(qj) + 1, 16))
+        T[:-1] = self._dh_constant
+        T[:-1, 0], T[:-1, 1], T[:-1, 2], T[:-1, 3] = ct, -st * ca, st * sa, a * ct
+        T[:-1, 4], T[:-1, 5], T[:-1, 6], T[:-1, 7] = st, ct * ca, -ct * sa, a * st
+        T[:-1, 11] = d
+        T[-1] = np.eye(4).reshape(-1)
+        T = T.reshape(-1, 4, 4)
         bones = np.empty((N_BONES, 4, 4))
         axes = np.empty((N_DOF, 3))
         origins = np.empty((N_DOF, 3))
@@ -255,8 +268,9 @@ class Skeleton:
         n_steps = len(self._step_t)
         frames = np.empty((n_steps + 1, len(self._mounts), 4, 4))
         frames[0] = palm2world @ self._mounts
+        steps = T[self._step_t]                     # (steps, chains, 4, 4)
         for j in range(n_steps):
-            frames[j + 1] = frames[j] @ T[self._step_t[j]]
+            frames[j + 1] = frames[j] @ steps[j]
         # A reflected frame turns rotations the other way: dx/dq = -z x (x - o) for the left hand.
         sign = -1.0 if self.mirror else 1.0
         di, dk, dc = self._finger_dof
@@ -268,9 +282,8 @@ class Skeleton:
         P = np.empty((len(self._point_names), 3))
         P[0] = palm2world[:3, 3]
         P[1:] = frames[pk, pc, :3, 3]
-        points = dict(zip(self._point_names, P))
         return Pose(bone2world=bones, axes=axes, origins=origins, is_revolute=self._is_rev_dofs.copy(),
-                    points=points, point_array=P)
+                    point_array=P, point_names=self._point_names)
 
     def _is_rev_dof(self) -> np.ndarray:
         out = np.ones(N_DOF, dtype=bool)
@@ -284,13 +297,21 @@ class Pose:
 
     bone2world: (20, 4, 4); axes: (30, 3) unit world direction of each DOF's axis (revolute) or
     of its translation (prismatic), sign included so that d(point)/dq = axis x (point - origin);
-    origins: (30, 3) a point on each axis; is_revolute: (30,) bool; points: joint name -> (3,)
-    (rows of point_array).
+    origins: (30, 3) a point on each axis; is_revolute: (30,) bool; point_array: (n, 3) the
+    named joint positions, in the order of point_names; points: joint name -> (3,), the same
+    (built when first asked for: the solvers' inner loops read point_array).
     """
 
     bone2world: np.ndarray
     axes: np.ndarray
     origins: np.ndarray
     is_revolute: np.ndarray
-    points: dict[str, np.ndarray]
-    point_array: np.ndarray | None = None   # (n, 3) the same points, in the dict's order
+    point_array: np.ndarray
+    point_names: list[str]
+    _points: dict[str, np.ndarray] | None = None
+
+    @property
+    def points(self) -> dict[str, np.ndarray]:
+        if self._points is None:
+            self._points = dict(zip(self.point_names, self.point_array))
+        return self._points
