@@ -62,8 +62,9 @@ class Silhouette:
         h, w = self.dist.shape
         u = uv[:, 0] - self.u0
         v = uv[:, 1] - self.v0
-        ui = np.clip(np.rint(u).astype(np.int64), 0, w - 1)
-        vi = np.clip(np.rint(v).astype(np.int64), 0, h - 1)
+        # (np.minimum / np.maximum: np.clip's result on integers, without its overhead)
+        ui = np.minimum(np.maximum(np.rint(u).astype(np.int64), 0), w - 1)
+        vi = np.minimum(np.maximum(np.rint(v).astype(np.int64), 0), h - 1)
         flat = vi * w + ui                   # one index for the three images
         d = self.dist.ravel()[flat].astype(np.float64)
         g = np.stack([self.gu.ravel()[flat], self.gv.ravel()[flat]], axis=1).astype(np.float64) if gradient else None
