@@ -112,6 +112,11 @@ def _huber(r: np.ndarray, h: float) -> np.ndarray:
     return np.where(a <= h, 1.0, h / np.maximum(a, 1e-12))
 
 
+def _rowdot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(n,) a_i . b_i of rows (n, 3)."""
+    return a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1] + a[:, 2] * b[:, 2]
+
+
 def _unique_small(values: np.ndarray, n: int):
     """np.unique(values, return_inverse=True) for values (k,) int in 0..n-1, by a mask of n:
     (sorted unique values, index of each value among them)."""
@@ -259,7 +264,6 @@ class LMSolver:
             P_d = data.points.take(pd, axis=0)
             target = np.concatenate([data.points.take(pj, axis=0), P_d])
             idx = vis[rows]
-            J = Jv.take(row_of, axis=0)
             # Residual metric: the full offset, with its component along the surface normal
             # weighted 1 and the tangential part `tangent_weight`. Pure point-to-plane lets a
             # point slide along its plane: a model too small (or a finger too short) is then not
@@ -286,15 +290,27 @@ class LMSolver:
                 nrm[n1:] = fn / np.maximum(np.linalg.norm(fn, axis=1, keepdims=True), 1e-12)
                 d_surf = distance_to_triangles(P_d, tri[:, 0], tri[:, 1], tri[:, 2])
             d2m_tw = np.where(d_surf < c.d2m_plane_max_m, c.d2m_tangent_weight, 1.0)
-            tw = np.sqrt(np.concatenate([np.full(n1, c.tangent_weight), d2m_tw]))
-            M = tw[:, None, None] * np.eye(3) + (1.0 - tw)[:, None, None] * nrm[:, :, None] * nrm[:, None, :]
-            A = (M @ J).reshape(-1, n_par) / c.sigma_m                                  # (3p, n_par)
-            e = np.einsum("nij,nj->ni", M, Vv.take(rows, axis=0) - target) / c.sigma_m   # (p, 3)
-            w = np.repeat(_huber(np.linalg.norm(e, axis=1), c.huber_m / c.sigma_m), 3)
-            r = e.reshape(-1)
-            H = (A * w[:, None]).T @ A
-            g = A.T @ (w * r)
-            cost = 0.5 * np.sum(w * r * r)
+            # A pair's residual is M d / sigma_m, d = model point - measurement, with
+            # M = sqrt(t) I + (1 - sqrt(t)) n n^T (t: its tangent weight, n: its unit normal), so
+            # |M d|^2 = t |d|^2 + (1 - t) (n . d)^2 and M^T M = t I + (1 - t) n n^T. The normal
+            # equations are assembled from these directly, never forming M or M J:
+            #   J^T W J = sum_p w_p (t_p J^T J + (1 - t_p) (n^T J)^T (n^T J)),
+            #   J^T W r = sum_p w_p (t_p J^T d + (1 - t_p) (n . d) (n^T J)^T)   (over sigma_m^2),
+            # and the isotropic part, J_v^T J_v, once per paired vertex v with its pairs'
+            # weights summed.
+            tp = np.concatenate([np.full(n1, c.tangent_weight), d2m_tw])                # (p,)
+            dp = (Vv.take(rows, axis=0) - target) / c.sigma_m                           # (p, 3)
+            dn = _rowdot(nrm, dp)
+            e2 = tp * _rowdot(dp, dp) + (1.0 - tp) * dn * dn                            # |M d|^2 / sigma^2
+            wp = _huber(np.sqrt(e2), c.huber_m / c.sigma_m)
+            cost = 0.5 * np.sum(wp * e2)
+            a_p, b_p = wp * tp, wp * (1.0 - tp)
+            Jt = Jv.take(row_of, axis=0)                                                # (p, 3, n_par)
+            Jn = nrm[:, 0, None] * Jt[:, 0] + nrm[:, 1, None] * Jt[:, 1] + nrm[:, 2, None] * Jt[:, 2]
+            a_v = np.bincount(row_of, weights=a_p, minlength=len(paired))
+            Jf = Jv.reshape(-1, n_par)
+            H = ((Jf * np.repeat(a_v, 3)[:, None]).T @ Jf + (Jn * b_p[:, None]).T @ Jn) / c.sigma_m ** 2
+            g = (Jt.reshape(-1, n_par).T @ (a_p[:, None] * dp).reshape(-1) + Jn.T @ (b_p * dn)) / c.sigma_m
             if A_sil is not None:
                 H += A_sil.T @ A_sil
                 g += A_sil.T @ r_sil
@@ -320,8 +336,10 @@ class LMSolver:
                 # it, and when the step is taken the next pairing starts from it.
                 posed_new = m._posed(q_new)
                 V_new = scaled(m._skin(posed_new), q_new, s_new)
-                rn = np.einsum("nij,nj->ni", M, V_new.take(idx, axis=0) - target).reshape(-1) / c.sigma_m
-                cost_new = (0.5 * np.sum(w * rn * rn) + self._priors(q_new, s_new, q_prev, estimate_scale, cost_only=True, posed=posed_new)
+                dq = (V_new.take(idx, axis=0) - target) / c.sigma_m
+                dnq = _rowdot(nrm, dq)
+                e2q = tp * _rowdot(dq, dq) + (1.0 - tp) * dnq * dnq
+                cost_new = (0.5 * np.sum(wp * e2q) + self._priors(q_new, s_new, q_prev, estimate_scale, cost_only=True, posed=posed_new)
                             + (0.0 if sil_idx is None else
                                self._outside_terms(data, V_new.take(sil_idx, axis=0), K, rows=False)[1]))
                 if cost_new <= cost:
