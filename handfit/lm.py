@@ -336,10 +336,11 @@ class LMSolver:
                 # it, and when the step is taken the next pairing starts from it.
                 posed_new = m._posed(q_new)
                 V_new = scaled(m._skin(posed_new), q_new, s_new)
-                dq = (V_new.take(idx, axis=0) - target) / c.sigma_m
-                dnq = _rowdot(nrm, dq)
-                e2q = tp * _rowdot(dq, dq) + (1.0 - tp) * dnq * dnq
-                cost_new = (0.5 * np.sum(wp * e2q) + self._priors(q_new, s_new, q_prev, estimate_scale, cost_only=True, posed=posed_new)
+                dp_new = (V_new.take(idx, axis=0) - target) / c.sigma_m
+                dn_new = _rowdot(nrm, dp_new)
+                e2_new = tp * _rowdot(dp_new, dp_new) + (1.0 - tp) * dn_new * dn_new
+                cost_new = (0.5 * np.sum(wp * e2_new)
+                            + self._priors(q_new, s_new, q_prev, estimate_scale, cost_only=True, posed=posed_new)
                             + (0.0 if sil_idx is None else
                                self._outside_terms(data, V_new.take(sil_idx, axis=0), K, rows=False)[1]))
                 if cost_new <= cost:

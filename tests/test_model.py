@@ -235,3 +235,27 @@ def test_incident_faces_and_the_facet_a_surface_point_lies_on(right):
     assert distance_to_triangles(np.array([[0.2, 0.2, 0.5]]), a, bb, c) == pytest.approx([0.5])
     assert distance_to_triangles(np.array([[2.0, 0.0, 0.0]]), a, bb, c) == pytest.approx([1.0])
     assert distance_to_triangles(np.array([[-1.0, -1.0, 0.0]]), a, bb, c) == pytest.approx([np.sqrt(2)])
+
+
+def test_skin_cached_per_pose_is_the_same_whatever_the_call_order_and_safe_to_modify():
+    """The whole skin is cached per pose for the solvers: a point set asked for before or after
+    the whole skin, and joint positions by index or by name, agree exactly; modifying a returned
+    array changes nothing the model returns later."""
+    rng = np.random.default_rng(7)
+    idx = np.sort(rng.choice(1000, 200, replace=False))
+    for q in random_poses(HandModel.load("left"), rng, 3):
+        first, second = HandModel.load("left"), HandModel.load("left")
+        before = first.points(q, idx)                   # computed for these vertices only
+        whole = second.vertices(q)
+        assert np.array_equal(before, whole[idx]) and np.array_equal(before, second.points(q, idx))
+        whole[:] = 0.0                                  # the caller's copy, not the cache
+        before[:] = 0.0
+        assert np.array_equal(first.vertices(q), second.vertices(q))
+        assert np.array_equal(first.points(q, idx), second.vertices(q)[idx])
+        J = first.jacobian(q, idx)
+        assert np.array_equal(J[::7], first.jacobian(q, idx[::7]))
+        names = list(first.joints(q))
+        rows = [first.joint_index(n) for n in names]
+        assert np.array_equal(first.joint_positions(q, rows), np.array([first.joints(q)[n] for n in names]))
+    with pytest.raises(ValueError, match="joint"):
+        first.joint_index("sixth_finger_tip")
