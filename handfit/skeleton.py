@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .anatomy import LONG_FINGERS, HandAnatomy
-from .kinematics import PRISMATIC, REVOLUTE, DHJoint, dh_from_axes, dh_matrices
+from .kinematics import PRISMATIC, REVOLUTE, DHJoint, dh_from_axes
 
 PALM_DOFS = ("palm_tx", "palm_ty", "palm_tz", "palm_rz", "palm_ry", "palm_rx")
 THUMB_DOFS = ("thumb_tm_abd", "thumb_tm_twist", "thumb_mcp_flex", "thumb_ip_flex")
@@ -203,7 +203,6 @@ class Skeleton:
                 dof_c.append(ci)
                 dof_i.append(d)
         self._step_t = step_t
-        self._identity_slot = identity
         self._mounts = np.array([c.mount for c in fingers])
         self._finger_dof = (np.array(dof_i), np.array(dof_k), np.array(dof_c))
         bone_i, bone_k, bone_c = [], [], []
@@ -213,8 +212,8 @@ class Skeleton:
                 bone_k.append(kk)
                 bone_c.append(ci)
         self._finger_bone = (np.array(bone_i), np.array(bone_k), np.array(bone_c))
-        # Joint centres in the order of the former per-chain walk (wrist first, then each chain's
-        # frames in order), so that Pose.points keeps its key order.
+        # Joint centres chain by chain (wrist first, then each chain's frames in order): the
+        # key order of Pose.points.
         names, pk, pc = [], [], []
         for ci, c in enumerate(fingers):
             for kk in sorted(c.point_names):
