@@ -61,7 +61,7 @@ class HandModel:
         self._incidence = vertex_face_matrix(len(self.rest_vertices), self.faces)
         # Per vertex and DOF, the weight of its bones that move with the DOF: (V, 30, 4) and (V, 30).
         dep = self.bone_weight[:, :, None] * self.skeleton.depends[self.bone_index]
-        self._dep_t = np.ascontiguousarray(dep)                  # (V, 4, 30)
+        self._dep_t_revolute = np.ascontiguousarray(dep[:, :, 3:])   # (V, 4, 27): DOFs 3-29
         self._dep_sum = dep.sum(axis=1)
         # The skinning weights as a sparse (V, 20) matrix, each row's entries in the order of the
         # vertex's four bones: blending every vertex's transform is then one sparse product, with
@@ -278,12 +278,13 @@ class HandModel:
         # the same rows as fancy indexing, several times quicker.
         xt = np.einsum("nkij,nj->nik", posed.G34.take(self.bone_index.take(idx, axis=0), axis=0),
                        self._rest_h.take(idx, axis=0))                             # (n, 3, 4)
-        S = xt @ self._dep_t.take(idx, axis=0)                                     # (n, 3, 30)
         W = self._dep_sum.take(idx, axis=0)                                        # (n, 30)
-        # The three translations (prismatic, DOFs 0-2) first, then the revolute DOFs 3-29.
+        # The three translations (prismatic, DOFs 0-2: W_j omega_j) first, then the revolute
+        # DOFs 3-29, whose S alone is needed.
         a = pose.axes
         J[:, :, :3] = W[:, None, :3] * a[:3].T[None]
-        rel = S[:, :, 3:] - W[:, None, 3:] * np.ascontiguousarray(pose.origins[3:].T)[None]
+        S = xt @ self._dep_t_revolute.take(idx, axis=0)                            # (n, 3, 27)
+        rel = S - W[:, None, 3:] * np.ascontiguousarray(pose.origins[3:].T)[None]
         ar = a[3:]
         # omega x rel, written out (np.cross is several times slower on small trailing axes)
         for k, (i, j) in enumerate(((1, 2), (2, 0), (0, 1))):
