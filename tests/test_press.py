@@ -390,11 +390,25 @@ def aim_quick_tap():
                       [(5, "KEY_J", "down"), (6, "KEY_J", "up")], config={})
 
 
+def biased_finger_learns_its_floor():
+    s = Scene(60)
+    # The fitter reads the right index 9 mm above the desk when it is on it (a longer finger
+    # than the model's): above down_height_m. Five strikes, each from a lift to 24 mm.
+    for k in range(5):
+        s.move(RIGHT, INDEX, 3 + 10 * k, [15.0, 24.0, 16.0, 9.0, 9.5, 9.0, 15.0])
+    return s.document("biased_finger_learns_its_floor", "A finger that reads 9 mm on the desk: its first "
+                      "two strikes teach the detector its floor and type nothing, the third types as it "
+                      "lifts, the fourth and fifth a frame after touch-down (aim_s).",
+                      [(29, "KEY_J", "down"), (30, "KEY_J", "up"), (37, "KEY_J", "down"), (39, "KEY_J", "up"),
+                       (47, "KEY_J", "down"), (49, "KEY_J", "up")], config={})
+
+
 SCENARIOS = [single_touch, hold, double_tap, bounce, resting_hand_together, resting_hand_slow,
              rest_after_press, hand_down_staggered, typing_neighbours_near, settle_vs_gentle_strike, typist_like,
              hover, shift_held, shift_same_frame, low_confidence, confidence_drop,
              hysteresis, glitch, tracking_lost, no_key, two_thumbs_space, unseen_thumb,
-             struck_order_kept, neighbour_dragged_down, aim_slides_onto_its_key, aim_quick_tap]
+             struck_order_kept, neighbour_dragged_down, aim_slides_onto_its_key, aim_quick_tap,
+             biased_finger_learns_its_floor]
 
 
 # -- golden files ----------------------------------------------------------------------------------
@@ -581,6 +595,26 @@ def test_a_wait_keeps_the_frame_order_of_what_waited_behind_it():
 
     assert run(thumb_dips=True) == run(thumb_dips=False) == [
         ("KEY_LEFTSHIFT", True), ("KEY_LEFTSHIFT", False), ("KEY_J", True), ("KEY_J", False)]
+
+
+def test_a_forgotten_floor_must_be_learnt_again():
+    """After forget_floor (the pipeline calls it when a hand's track restarts) a finger that
+    reads 9 mm on the desk types nothing until it has struck a few times again."""
+    def strikes(detector, first_frame, n):
+        codes = []
+        for k in range(n):
+            for j, h in enumerate([15.0, 24.0, 16.0, 9.0, 9.5, 9.0, 15.0, 15.0, 15.0, 15.0]):
+                codes += [e.code for e in detector.update(frame_time(first_frame + 10 * k + j), *_with(h),
+                                                          np.ones(2)) if e.down]
+        return codes
+    detector = PressDetector(LAYOUT)
+    assert strikes(detector, 0, 4) == ["KEY_J", "KEY_J"]           # learnt on the first strikes
+    detector.forget_floor(RIGHT)
+    assert strikes(detector, 40, 2) == []
+    with pytest.raises(ValueError, match="hand"):
+        detector.forget_floor(2)
+    with pytest.raises(ValueError, match="floor_samples"):
+        PressConfig(floor_samples=8, floor_window=7)
 
 
 def test_reset_forgets_held_keys_without_events():

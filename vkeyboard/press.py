@@ -55,6 +55,14 @@ One small state machine per finger (hand 0 = left, 1 = right; fingers 0..4 = thu
   model's guess and jumps for a frame now and then. Such a touch-down is a press only if the
   fingertip is still down in the next frame (CONFIRM), on the key it is on then: the same one
   frame as a seen fingertip's aim, but a CONFIRM that has lifted types nothing.
+- Contact floor: the fitter reads a fingertip on the desk a few millimetres too high or too low,
+  by an amount that differs from finger to finger but stays put (the user's finger is longer or
+  shorter than the model's). Each finger learns its own: the height it stops at after a fall
+  with a strike's shape (fast, then still) is a sample, and once it has a few, the finger's
+  heights are read relative to their median, within a few millimetres (`floor_*`). A finger
+  that reads 9 mm on the desk types after its first strikes; one that reads 0 needs a deeper
+  touch than a neighbour dragged to 4 mm. The pipeline forgets a hand's floors when its track
+  restarts.
 - Order: while a touch-down waits (AIM, CONFIRM, PENDING), the events of later frames wait behind it
   and go out after it, so that keys leave in the order they were struck.
 - Key codes are counted per key: two fingers on one key (both thumbs on the space bar) give one
@@ -146,6 +154,13 @@ class PressConfig:
         frame at 30 fps); it is released at the first frame after.
     min_observed: a fingertip seen less than this (the tracker's 0..1 per finger) is unseen: its
         touch-downs wait a frame for confirmation (see CONFIRM above).
+    floor_*: each finger's contact floor (see "Contact floor" above). A strike is recognised by
+        its shape alone: a fall of at least floor_drop_m over two frames at floor_speed_mps or
+        faster, then a frame that stays within floor_plateau_m; its height is a floor sample.
+        After floor_samples samples (of the last floor_window) the finger's heights are read
+        relative to their median minus floor_ref_m (the reading of a pad on the desk the other
+        thresholds are set for), shifted by at most floor_lower_max_m down and floor_raise_max_m
+        up. floor_raise_max_m = floor_lower_max_m = 0 turns it off.
     """
 
     down_height_m: float = 0.0065
@@ -164,6 +179,14 @@ class PressConfig:
     lost_grace_s: float = 0.05
     warmup_s: float = 0.5
     min_observed: float = 0.5
+    floor_drop_m: float = 0.008
+    floor_speed_mps: float = 0.2
+    floor_plateau_m: float = 0.002
+    floor_samples: int = 3
+    floor_window: int = 7
+    floor_ref_m: float = 0.002
+    floor_lower_max_m: float = 0.002
+    floor_raise_max_m: float = 0.004
 
     def __post_init__(self):
         for f in fields(self):
@@ -172,12 +195,17 @@ class PressConfig:
                 if isinstance(value, bool) or not isinstance(value, int) or not 2 <= value <= N_FINGERS:
                     raise ValueError(f"rest_fingers must be an integer from 2 to {N_FINGERS}, got {value!r}")
                 continue
+            if f.name in ("floor_samples", "floor_window"):
+                if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                    raise ValueError(f"{f.name} must be an integer >= 1, got {value!r}")
+                continue
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
                 raise ValueError(f"{f.name} must be a finite number, got {value!r}")
             if value < 0 or (value == 0 and f.name not in ("min_dwell_s", "debounce_s", "min_confidence",
                                                             "min_down_velocity_mps", "lost_grace_s",
                                                             "rest_window_s", "warmup_s", "min_observed",
-                                                            "sympathy_window_s", "aim_s")):
+                                                            "sympathy_window_s", "aim_s", "floor_ref_m",
+                                                            "floor_lower_max_m", "floor_raise_max_m")):
                 raise ValueError(f"{f.name} must be > 0, got {value!r}")
         if self.up_height_m <= self.down_height_m:
             raise ValueError(f"up_height_m ({self.up_height_m}) must exceed down_height_m ({self.down_height_m}): "
@@ -189,6 +217,8 @@ class PressConfig:
             raise ValueError(f"min_confidence must be between 0 and 1, got {self.min_confidence!r}")
         if self.min_observed > 1:
             raise ValueError(f"min_observed must be between 0 and 1, got {self.min_observed!r}")
+        if self.floor_samples > self.floor_window:
+            raise ValueError(f"floor_samples ({self.floor_samples}) must not exceed floor_window ({self.floor_window})")
         if self.min_dwell_s > self.debounce_s:
             raise ValueError(f"min_dwell_s ({self.min_dwell_s}) must not exceed debounce_s ({self.debounce_s})")
         if self.max_height_jump_m <= self.up_height_m:
@@ -221,6 +251,10 @@ class _Finger:
         self.last_t = -math.inf
         # Tracked samples (t, height, given velocity or NaN) of the last velocity_window_s.
         self.history: deque[tuple[float, float, float]] = deque()
+        # The contact floor: the last raw heights (t, h) and the heights of recognised strikes.
+        self.raw: deque[tuple[float, float]] = deque(maxlen=4)
+        self.floor_samples: deque[float] = deque()
+        self.floor_shift = 0.0                 # metres subtracted from this finger's heights
 
 
 # Touch-downs being decided: the events of later frames wait behind them (see _deliver).
@@ -293,6 +327,7 @@ class PressDetector:
         t = float(t)
         self._last_t = t
         cfg = self.cfg
+        heights = self._relative_to_floor(t, heights)
         ups: list[tuple[str, int, int]] = []
         downs: list[tuple[str, int, int, float]] = []   # code, hand, finger, crossing time
 
@@ -433,7 +468,48 @@ class PressDetector:
         out = self._deliver(float(t), self._emit(float(t), [], downs))
         return out + self._deliver(float(t), self._emit(float(t), ups, []))
 
+    def forget_floor(self, hand: int) -> None:
+        """Forget a hand's contact floors (its track restarted: the fitter's bias may differ)."""
+        if hand not in range(N_HANDS):
+            raise ValueError(f"hand must be 0 (left) or 1 (right), got {hand!r}")
+        for finger in self._fingers[hand]:
+            finger.raw.clear()
+            finger.floor_samples.clear()
+            finger.floor_shift = 0.0
+
     # -- the pieces ----------------------------------------------------------------------------
+
+    def _relative_to_floor(self, t: float, heights: np.ndarray) -> np.ndarray:
+        """heights (2, 5) metres relative to each finger's contact floor; learns the floors.
+
+        The shift in force is the one learnt up to the previous frame, so that a frame's own
+        height never moves the threshold it is compared with.
+        """
+        cfg = self.cfg
+        out = heights.copy()
+        for hand in range(N_HANDS):
+            for f, finger in enumerate(self._fingers[hand]):
+                h = float(heights[hand, f])
+                out[hand, f] = h - finger.floor_shift
+                if not math.isfinite(h):
+                    finger.raw.clear()
+                    continue
+                finger.raw.append((t, h))
+                if len(finger.raw) < 4:
+                    continue
+                # A strike's shape: two frames of fast fall, then a frame that stays put.
+                (t0, h0), _, (t2, h2), (_, h3) = finger.raw
+                if (h0 - h2 >= cfg.floor_drop_m and (h0 - h2) / (t2 - t0) >= cfg.floor_speed_mps
+                        and abs(h3 - h2) <= cfg.floor_plateau_m):
+                    finger.floor_samples.append(min(h2, h3))
+                    while len(finger.floor_samples) > cfg.floor_window:
+                        finger.floor_samples.popleft()
+                    if len(finger.floor_samples) >= cfg.floor_samples:
+                        shift = float(np.median(finger.floor_samples)) - cfg.floor_ref_m
+                        # The shift changes only in the frame after a strike's bottom: a
+                        # touch-down it makes then is that strike, read a frame late.
+                        finger.floor_shift = min(max(shift, -cfg.floor_lower_max_m), cfg.floor_raise_max_m)
+        return out
 
     def _check_inputs(self, t, heights, key_index, confidence, velocities):
         if isinstance(t, bool) or not isinstance(t, (int, float, np.floating, np.integer)) or not math.isfinite(t):
