@@ -10,9 +10,7 @@ Per iteration, at the current pose q (and hand scale s):
 4. priors, as residuals: a temporal prior towards the previous frame, the small finger twists
    towards zero, joint limits (soft, plus clamping), fingers that must not interpenetrate
    (neighbouring joint centres at least a finger's width apart) and, when the scale is
-   estimated, the scale towards 1; a finger whose tip the last frame did not see (`unseen`) has
-   its PIP/DIP held much closer to the last frame (from above, a curled fingertip hides under
-   its finger and its flexion drifts freely otherwise);
+   estimated, the scale towards 1;
 5. robust (Huber) weights, the damped normal equations (J^T W J + mu diag) dq = -J^T W r, the step
    accepted if it lowers the cost on the same pairs (mu shrinks) or rejected (mu grows).
 
@@ -70,10 +68,6 @@ class LMConfig:
     twist_sigma: float = 0.1
     dip_pip_ratio: float = 0.67        # the DIP follows the PIP (one tendon drives both)
     dip_coupling_sigma: float = 0.35
-    # For a finger whose tip the camera did not see in the last frame (`solve(unseen=...)`): its
-    # DIP-PIP coupling and its flexions' temporal prior (the data says little about them).
-    unseen_dip_coupling_sigma: float = 0.35
-    unseen_temporal_sigma_flex: float = 0.2
     silhouette_samples: int = 300
     silhouette_weight: float = 1.0
     desk_tolerance_m: float = 0.003     # skin may sink this far into the desk (soft pad, noise)
@@ -156,7 +150,6 @@ class LMSolver:
         self._incident = incident_faces(len(model.rest_vertices), model.faces)
         self._diag30 = (np.arange(30), np.arange(30))
         self._prior_weight = 1.0
-        self._set_unseen(None)
         self._collision_idx = np.array([model.joint_index(nm) for nm in _COLLISION_NAMES])
         pos = {nm: i for i, nm in enumerate(_COLLISION_NAMES)}
         self._coll_a = np.array([pos[f"{a}_{j}"] for a, b, j in _COLLISION_PAIRS])
@@ -171,18 +164,14 @@ class LMSolver:
     def solve(self, data: HandData, q0: np.ndarray, K: np.ndarray, rng: np.random.Generator, *,
               q_prev: np.ndarray | None = None, scale: float = 1.0, estimate_scale: bool = False,
               iterations: int | None = None, rigid_first: int = 0,
-              prior_weight: float = 1.0, final_pairs: bool = True,
-              unseen: np.ndarray | None = None) -> FitResult:
+              prior_weight: float = 1.0, final_pairs: bool = True) -> FitResult:
         """Fit from q0. rigid_first: the first so many steps move the palm only (initialisation);
         prior_weight multiplies the pull towards q_prev (initialisation from a hypothesis pulls
         harder towards the hypothesis' natural finger pose than tracking pulls towards the last
         frame). final_pairs: pair up once more after the last step, so that residual_m and the
         coverages describe the returned pose (False: they describe the pose before the last
-        step, and the solve is one pairing cheaper, as the tracker uses it).
-        unseen: (5,) 0..1 thumb..little, how hidden each fingertip was (1: unseen; None: all
-        seen): its flexions get LMConfig.unseen_* priors instead."""
+        step, and the solve is one pairing cheaper, as the tracker uses it)."""
         self._prior_weight = float(prior_weight)
-        self._set_unseen(unseen)
         c = self.cfg
         m = self.model
         q = m.clamp(np.asarray(q0, dtype=float))
@@ -366,20 +355,6 @@ class LMSolver:
                          history=history, m2d_inliers=stats[0], d2m_inliers=stats[1], accepted=accepted,
                          finger_observed=observed)
 
-    def _set_unseen(self, unseen) -> None:
-        """Per-solve prior weights from the fingers' unseen fractions (see `solve`)."""
-        c = self.cfg
-        if unseen is not None and np.shape(unseen) != (5,):
-            raise ValueError(f"unseen must be (5,) thumb..little, got shape {np.shape(unseen)}")
-        u = np.zeros(4) if unseen is None else np.clip(np.asarray(unseen, float)[1:5], 0.0, 1.0)
-        # information (1 / sigma^2) interpolated between the seen and the unseen value
-        k2 = (1.0 - u) / c.dip_coupling_sigma ** 2 + u / c.unseen_dip_coupling_sigma ** 2
-        self._dip_k = np.sqrt(k2)
-        tw = self._temporal_w.copy()
-        t2 = (1.0 - u) / c.temporal_sigma_finger ** 2 + u / c.unseen_temporal_sigma_flex ** 2
-        tw[self._pip] = tw[self._dip] = np.sqrt(t2)
-        self._temporal_w_now = tw
-
     def _finger_observed(self, data: HandData, V: np.ndarray, vis: np.ndarray) -> np.ndarray:
         """(5,) 0..1 per finger: its last phalanx's visible vertices with a measurement near
         them, over LMConfig.observed_fraction of its vertices. A fingertip hidden behind the
@@ -494,7 +469,7 @@ class LMSolver:
         cost = 0.0
         # temporal prior
         if q_prev is not None:
-            tw = self._temporal_w_now * self._prior_weight
+            tw = self._temporal_w * self._prior_weight
             r = (q - q_prev) * tw
             cost += 0.5 * r @ r
             if not cost_only:
@@ -507,12 +482,12 @@ class LMSolver:
             H[self._twist, self._twist] += 1.0 / c.twist_sigma ** 2
             g[self._twist] += r / c.twist_sigma
         # DIP-PIP coupling: where the distal phalanx is seen end-on its angle is unobservable
-        k = self._dip_k
-        r = (q[self._dip] - c.dip_pip_ratio * q[self._pip]) * k
+        r = (q[self._dip] - c.dip_pip_ratio * q[self._pip]) / c.dip_coupling_sigma
         cost += 0.5 * r @ r
         if not cost_only:
             # each pair's residual row is k at the DIP, -ratio k at the PIP: its outer product
             # and gradient written out (the pairs share no DOF)
+            k = 1.0 / c.dip_coupling_sigma
             kp = -c.dip_pip_ratio * k
             dip, pip = self._dip, self._pip
             H[dip, dip] += k * k

@@ -199,7 +199,7 @@ class HandTrack:
             est = not self.scale_frozen
             r = self.lm.solve(data, q0, K, self.rng, q_prev=q_prev, scale=self.scale, estimate_scale=est,
                               iterations=self.cfg.lm_iterations if iterations is None else iterations,
-                              rigid_first=rigid_first, final_pairs=False, unseen=1.0 - self._observed)
+                              rigid_first=rigid_first, final_pairs=False)
             self.scale = r.scale
         self._residual = r.residual_m
         # The LM's last pairing measured both coverages already (PMF: measure them afresh).

@@ -203,23 +203,3 @@ def test_a_failed_worker_process_falls_back_to_fitting_here(caplog):
     states = tracker.update(pre.process(typist.depth_m(1), typist.K, bg), bg)
     assert all(s.present for s in states)          # both hands still tracked
     assert tracker._remote is None and "worker process failed" in caplog.text
-
-
-def test_an_unseen_fingers_flexion_keeps_to_its_last_frame(scene):
-    """A finger whose tip the camera did not see moves its PIP/DIP only as far as the unseen
-    temporal prior lets it; a seen finger (unseen None) is free to follow the data."""
-    from handfit.lm import LMConfig
-    truth, qt, data = scene
-    model = HandModel.load("right")
-    names = model.dof_names
-    flex = [names.index("middle_pip_flex"), names.index("middle_dip_flex")]
-    q_prev = qt.copy()
-    q_prev[flex] += 0.35
-    solver = LMSolver(model, LMConfig(unseen_temporal_sigma_flex=0.02))
-    kw = dict(q_prev=q_prev, scale=1.04, iterations=10)
-    free = solver.solve(data, q_prev, K, np.random.default_rng(2), **kw)
-    held = solver.solve(data, q_prev, K, np.random.default_rng(2), unseen=np.array([0, 0, 1.0, 0, 0]), **kw)
-    assert np.max(np.abs(held.q[flex] - q_prev[flex])) < 0.02
-    assert np.max(np.abs(free.q[flex] - q_prev[flex])) > 0.1
-    with pytest.raises(ValueError, match="unseen"):
-        solver.solve(data, q_prev, K, np.random.default_rng(2), unseen=np.ones(4), **kw)
