@@ -668,46 +668,78 @@ def _grow_into_weak(fg: np.ndarray, depth: np.ndarray, background: np.ndarray, b
         return fg
     # Only around the foreground: a fingertip's last millimetres touch the rest of the finger.
     pad = 4 * cfg.weak_window_px
-    bu, bv, bw, bh = cv2.boundingRect(fg.astype(np.uint8))
+    bu, bv, bw, bh = cv2.boundingRect(fg.view(np.uint8))
     box = (slice(max(bv - pad, 0), min(bv + bh + pad, fg.shape[0])),
            slice(max(bu - pad, 0), min(bu + bw + pad, fg.shape[1])))
-    diff = np.where(both_valid[box], background[box] - depth[box], 0.0).astype(np.float32)
+    fg_box = fg[box]
+    # The difference to the reference frame; it is read only where both are measured (near below),
+    # so the pixels with no measurement need not be zeroed first.
+    diff = background[box] - depth[box]
     # 1. The difference averaged over the near-desk pixels of each window (the hand's own
     #    pixels, far in front of the desk, would otherwise spill weak foreground all around it).
-    near = (both_valid[box] & ~fg[box] & (np.abs(diff) < cfg.background_threshold_m)).astype(np.float32)
+    near = np.abs(diff) < cfg.background_threshold_m
+    near &= both_valid[box]
+    near &= ~fg_box
     k = (cfg.weak_window_px, cfg.weak_window_px)
-    num = cv2.boxFilter(diff * near, -1, k, normalize=False, borderType=cv2.BORDER_CONSTANT)
-    den = cv2.boxFilter(near, -1, k, normalize=False, borderType=cv2.BORDER_CONSTANT)
-    mean = num / np.maximum(den, 1.0)
-    weak = (near > 0) & (mean > cfg.weak_threshold_m) & (diff > 0.5 * cfg.weak_threshold_m)
+    # The window sums: of the difference on the near pixels (float32) and the count of near pixels
+    # (an integer, exact in uint8 up to a 15 x 15 window: a quarter of the float32 filter's work).
+    num = cv2.boxFilter(np.where(near, diff, np.float32(0)), -1, k, normalize=False,
+                        borderType=cv2.BORDER_CONSTANT)
+    den = cv2.boxFilter(near.view(np.uint8), _window_count_dtype(cfg), k, normalize=False,
+                        borderType=cv2.BORDER_CONSTANT)
+    mean = num / np.maximum(den, 1).astype(np.float32)
+    weak = mean > cfg.weak_threshold_m
+    weak &= near
+    weak &= diff > 0.5 * cfg.weak_threshold_m
     if not weak.any():
         return fg
     # 2. Hysteresis: weak pixels count only in a 4-connected region holding strong foreground.
-    both = (fg[box] | weak).astype(np.uint8)
-    n, labels = cv2.connectedComponents(both, connectivity=4)
-    keep = np.bincount(labels[fg[box]], minlength=n) > 0
-    keep[0] = False
-    out = fg.copy()
+    #    A weak pixel is connected to the foreground exactly when its region of weak pixels alone
+    #    touches a foreground pixel (the path's weak part ends next to the first foreground pixel),
+    #    so only the few weak pixels are labelled, on their own bounding box.
     vw, uw = np.nonzero(weak)
-    kept = keep[labels[vw, uw]]
+    a0, b0 = int(vw.min()), int(uw.min())
+    n, labels = cv2.connectedComponents(weak[a0:int(vw.max()) + 1, b0:int(uw.max()) + 1].view(np.uint8),
+                                        connectivity=4)
+    label_of = labels[vw - a0, uw - b0]
+    touches = np.zeros(vw.shape, bool)
+    hh, ww = fg_box.shape
+    for dv, du in ((-1, 0), (1, 0), (0, -1), (0, 1)):
+        v, u = vw + dv, uw + du
+        inside = (v >= 0) & (v < hh) & (u >= 0) & (u < ww)
+        touches[inside] |= fg_box[v[inside], u[inside]]
+    keep = np.zeros(n, bool)
+    keep[label_of[touches]] = True
+    kept = keep[label_of]
+    out = fg.copy()
     out[box][vw[kept], uw[kept]] = True
     return out
 
 
+def _window_count_dtype(cfg: PreprocessConfig) -> int:
+    """The OpenCV depth that holds a count of pixels in a weak_window_px window exactly."""
+    return cv2.CV_8U if cfg.weak_window_px ** 2 <= 255 else cv2.CV_32F
+
+
 def _far_side_of_jumps(depth: np.ndarray, fg: np.ndarray, jump_m: float) -> np.ndarray:
-    """(h, w) bool: the farther pixel of every pair of foreground 4-neighbours more than jump_m apart."""
-    z = np.where(fg, depth, 0).astype(np.float32)
-    far = np.zeros(fg.shape, bool)
-    for axis in (0, 1):
-        a = [slice(None), slice(None)]
-        b = [slice(None), slice(None)]
-        a[axis], b[axis] = slice(None, -1), slice(1, None)
-        a, b = tuple(a), tuple(b)
-        za, zb = z[a], z[b]
-        jump = fg[a] & fg[b] & (np.abs(za - zb) > jump_m)
-        far[a] |= jump & (za > zb)
-        far[b] |= jump & (zb > za)
+    """(h, w) bool: the farther pixel of every pair of foreground 4-neighbours more than jump_m apart.
+
+    A pixel is the farther one of such a pair exactly when its depth minus the smallest depth of
+    its foreground 4-neighbours exceeds jump_m (rounding is monotone, so the largest difference is
+    the difference to the smallest depth); non-foreground pixels are set far away so they are never
+    the nearer one, and the image border replicates the pixel itself (a difference of 0).
+    """
+    z = np.where(fg, depth, np.float32(_FAR_AWAY_M))
+    nearest = cv2.erode(z, _CROSS, borderType=cv2.BORDER_REPLICATE)
+    far = (z - nearest) > jump_m
+    far &= fg
     return far
+
+
+# A depth beyond any measurement (metres), and the 4-neighbourhood (with its centre, harmless: a pixel
+# does not jump from itself).
+_FAR_AWAY_M = 1.0e9
+_CROSS = cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3))
 
 
 def _otsu_threshold(x: np.ndarray, bins: int = 128) -> float:
