@@ -389,7 +389,7 @@ class Preprocessor:
 
         # Steps 2-3 work on the foreground's bounding box only (a hand is a small part of a frame);
         # a 2-pixel margin keeps the 3x3 windows at the box's edge unchanged.
-        bu, bv, bw, bh = cv2.boundingRect(fg.astype(np.uint8))
+        bu, bv, bw, bh = cv2.boundingRect(fg.view(np.uint8))
         v0, u0 = max(bv - 2, 0), max(bu - 2, 0)
         box = (slice(v0, min(bv + bh + 2, depth.shape[0])), slice(u0, min(bu + bw + 2, depth.shape[1])))
         fg_box, depth_box = fg[box], depth[box]
@@ -401,14 +401,14 @@ class Preprocessor:
 
         # 3. Flying pixels and the rim. Zeros outside the foreground enter the median on purpose:
         # a pixel with mostly empty neighbours has median 0 and goes too (an isolated rim pixel).
-        z_fg = np.where(fg_box, depth_box, 0).astype(np.float32)
+        z_fg = cv2.copyTo(depth_box, fg_box.view(np.uint8))  # zeros outside the foreground
         median = cv2.medianBlur(z_fg, 3)
-        fg_box = fg_box & (np.abs(z_fg - median) <= cfg.flying_jump_m)
+        fg_box = fg_box & (cv2.absdiff(z_fg, median) <= cfg.flying_jump_m)
         erosion = cfg.rim_erosion_px if mode == "nearest" else cfg.rim_erosion_with_background_px
         if erosion > 0:
             size = 2 * erosion + 1
-            fg_box = cv2.erode(fg_box.astype(np.uint8), np.ones((size, size), np.uint8),
-                               borderType=cv2.BORDER_CONSTANT, borderValue=0).astype(bool)
+            fg_box = cv2.erode(fg_box.view(np.uint8), np.ones((size, size), np.uint8),
+                               borderType=cv2.BORDER_CONSTANT, borderValue=0).view(bool)
 
         # 4. Regions (4-connected, so no diagonal step leaks across a cut); speckle dropped.
         regions = self._regions(depth_box, fg_box, offset=(v0, u0)) if fg_box.size else []
@@ -489,16 +489,19 @@ class Preprocessor:
         pixel coordinates; those under min_hand_pixels can only be parts of a hand (see _attach).
         """
         cfg = self.cfg
-        n, labels, stats, _ = cv2.connectedComponentsWithStats(fg.astype(np.uint8), connectivity=4)
+        # Labels only (OpenCV's statistics cost four times the labelling: they visit every pixel);
+        # the areas come from the foreground pixels' labels. Labels are numbered in raster order of
+        # the regions' first pixels, and each region's pixels are listed in raster order.
+        n, labels = cv2.connectedComponents(fg.view(np.uint8), connectivity=4)
+        index = np.flatnonzero(fg)  # raster order (np.nonzero is slower on 2D arrays)
+        label_of = labels.ravel()[index]
+        area = np.bincount(label_of, minlength=n)
         regions = []
         smallest = max(cfg.speckle_min_pixels, 1)
-        for k in np.flatnonzero(stats[:, cv2.CC_STAT_AREA] >= smallest):
+        for k in np.flatnonzero(area >= smallest):
             if k == 0:
-                continue  # the background label
-            x0, y0 = stats[k, cv2.CC_STAT_LEFT], stats[k, cv2.CC_STAT_TOP]
-            ww, hh = stats[k, cv2.CC_STAT_WIDTH], stats[k, cv2.CC_STAT_HEIGHT]
-            vv, uu = np.nonzero(labels[y0:y0 + hh, x0:x0 + ww] == k)
-            vv, uu = vv + y0, uu + x0
+                continue  # the background label (it has no foreground pixels)
+            vv, uu = np.divmod(index[label_of == k], fg.shape[1])
             regions.append(_Region(vv + offset[0], uu + offset[1], depth[vv, uu]))
         return regions
 
@@ -683,11 +686,13 @@ def _grow_into_weak(fg: np.ndarray, depth: np.ndarray, background: np.ndarray, b
     k = (cfg.weak_window_px, cfg.weak_window_px)
     # The window sums: of the difference on the near pixels (float32) and the count of near pixels
     # (an integer, exact in uint8 up to a 15 x 15 window: a quarter of the float32 filter's work).
-    num = cv2.boxFilter(np.where(near, diff, np.float32(0)), -1, k, normalize=False,
-                        borderType=cv2.BORDER_CONSTANT)
-    den = cv2.boxFilter(near.view(np.uint8), _window_count_dtype(cfg), k, normalize=False,
-                        borderType=cv2.BORDER_CONSTANT)
-    mean = num / np.maximum(den, 1).astype(np.float32)
+    # (cv2.copyTo with a mask zeroes the rest, also where the difference is NaN.)
+    near_u8 = near.view(np.uint8)
+    num = cv2.boxFilter(cv2.copyTo(diff, near_u8), -1, k, normalize=False, borderType=cv2.BORDER_CONSTANT)
+    den = cv2.boxFilter(near_u8, _window_count_dtype(cfg), k, normalize=False, borderType=cv2.BORDER_CONSTANT)
+    # A near pixel counts itself, so den >= 1 wherever the mean is used; elsewhere cv2.divide's
+    # 0 / 0 is masked out below (and, unlike numpy's, does not warn).
+    mean = cv2.divide(num, den, dtype=cv2.CV_32F)
     weak = mean > cfg.weak_threshold_m
     weak &= near
     weak &= diff > 0.5 * cfg.weak_threshold_m
@@ -697,7 +702,7 @@ def _grow_into_weak(fg: np.ndarray, depth: np.ndarray, background: np.ndarray, b
     #    A weak pixel is connected to the foreground exactly when its region of weak pixels alone
     #    touches a foreground pixel (the path's weak part ends next to the first foreground pixel),
     #    so only the few weak pixels are labelled, on their own bounding box.
-    vw, uw = np.nonzero(weak)
+    vw, uw = np.divmod(np.flatnonzero(weak), weak.shape[1])  # (np.nonzero is slower on 2D arrays)
     a0, b0 = int(vw.min()), int(uw.min())
     n, labels = cv2.connectedComponents(weak[a0:int(vw.max()) + 1, b0:int(uw.max()) + 1].view(np.uint8),
                                         connectivity=4)
@@ -729,7 +734,7 @@ def _far_side_of_jumps(depth: np.ndarray, fg: np.ndarray, jump_m: float) -> np.n
     the difference to the smallest depth); non-foreground pixels are set far away so they are never
     the nearer one, and the image border replicates the pixel itself (a difference of 0).
     """
-    z = np.where(fg, depth, np.float32(_FAR_AWAY_M))
+    z = cv2.copyTo(depth, fg.view(np.uint8), np.full(fg.shape, _FAR_AWAY_M, np.float32))
     nearest = cv2.erode(z, _CROSS, borderType=cv2.BORDER_REPLICATE)
     far = (z - nearest) > jump_m
     far &= fg
