@@ -324,13 +324,14 @@ def normalized_gaussian(depth: np.ndarray, mask: np.ndarray, sigma_px: float) ->
     of the masked pixels of its 3x3 window, so zeros and pixels of other surfaces do not pull it.
     Returns (H, W) float32, 0 outside the mask.
     """
-    m = mask.astype(np.float32)
-    num = cv2.GaussianBlur(np.where(mask, depth, 0).astype(np.float32), (3, 3), sigma_px,
+    mask_u8 = np.asarray(mask, dtype=bool).view(np.uint8)
+    # (cv2.copyTo with a mask zeroes the rest: np.where's result, at a fraction of its cost.)
+    num = cv2.GaussianBlur(cv2.copyTo(np.asarray(depth, dtype=np.float32), mask_u8), (3, 3), sigma_px,
                            borderType=cv2.BORDER_CONSTANT)
-    den = cv2.GaussianBlur(m, (3, 3), sigma_px, borderType=cv2.BORDER_CONSTANT)
-    out = np.zeros_like(num)
-    np.divide(num, den, out=out, where=mask & (den > 0))
-    return out
+    den = cv2.GaussianBlur(mask_u8.astype(np.float32), (3, 3), sigma_px, borderType=cv2.BORDER_CONSTANT)
+    # On the mask den > 0 (the centre weight is the window's largest), so the quotient is only
+    # needed there; cv2.divide's value where den = 0 is discarded by the masked copy.
+    return cv2.copyTo(cv2.divide(num, den), mask_u8)
 
 
 class Preprocessor:
@@ -474,11 +475,14 @@ class Preprocessor:
         # A one-pixel margin so the crop's border does not change the 3x3 window.
         a0, a1, b0, b1 = max(v0 - 1, 0), min(v1 + 1, h), max(u0 - 1, 0), min(u1 + 1, w)
         crop = normalized_gaussian(depth[a0:a1, b0:b1], mask[a0:a1, b0:b1], cfg.gaussian_sigma_px)
-        depth_filtered[a0:a1, b0:b1][mask[a0:a1, b0:b1]] = crop[mask[a0:a1, b0:b1]]
-        keep = (region.u % cfg.stride == 0) & (region.v % cfg.stride == 0)
+        np.copyto(depth_filtered[a0:a1, b0:b1], crop, where=mask[a0:a1, b0:b1])
+        if cfg.stride & (cfg.stride - 1) == 0:
+            keep = ((region.u | region.v) & (cfg.stride - 1)) == 0  # a power of 2: both divisible, without %
+        else:
+            keep = (region.u % cfg.stride == 0) & (region.v % cfg.stride == 0)
         u, v = region.u[keep], region.v[keep]
         points = back_project(u, v, depth_filtered[v, u], K)
-        return points, np.stack([u, v], axis=1).astype(np.int64), mask, (u0, v0, u1 - u0, v1 - v0)
+        return points, np.stack([u, v], axis=1).astype(np.int64, copy=False), mask, (u0, v0, u1 - u0, v1 - v0)
 
     # ----------------------------------------------------------------------------------------
     def _regions(self, depth: np.ndarray, fg: np.ndarray, offset: tuple[int, int]) -> list[_Region]:
