@@ -265,7 +265,8 @@ class _Region:
 
     @property
     def centroid(self) -> np.ndarray:
-        return self.xyz.mean(axis=0)
+        # xyz.mean(axis=0) is this very sum over the rows divided by n, without mean's overhead.
+        return self.xyz.sum(axis=0) / len(self.xyz)
 
     def subset(self, keep: np.ndarray) -> "_Region":
         part = _Region(self.v[keep], self.u[keep], self.z[keep])
@@ -593,27 +594,27 @@ class Preprocessor:
         the region is wider than one hand can be. Each part must still be a hand's size.
         """
         cfg = self.cfg
-        xy = region.xyz[:, :2]
+        # x and y as contiguous columns: the (n, 3) array's strided columns make every pass slower.
+        x, y = np.ascontiguousarray(region.xyz[:, 0]), np.ascontiguousarray(region.xyz[:, 1])
         parts = None
         if len(self._tracks) == 2:
-            lo = xy.min(axis=0) - cfg.split_margin_m
-            hi = xy.max(axis=0) + cfg.split_margin_m
+            lo = np.array([x.min(), y.min()]) - cfg.split_margin_m
+            hi = np.array([x.max(), y.max()]) + cfg.split_margin_m
             seeds = np.array([t.centroid[:2] for t in self._tracks])
             if np.all((seeds >= lo) & (seeds <= hi)):
                 # 2-means in the x-y plane started from the previous centroids (a few Lloyd steps:
                 # the hands move little between frames).
                 # The means are found on every 8th point (the same result to well under a
                 # millimetre, at an eighth of the cost); every point is then assigned once.
-                sub = xy[::8]
+                xs, ys = x[::8], y[::8]
                 for _ in range(5):
-                    side = (np.sum((sub - seeds[0]) ** 2, axis=1) > np.sum((sub - seeds[1]) ** 2, axis=1))
+                    side = _second_is_nearer(xs, ys, seeds)
                     if side.all() or not side.any():
                         break
-                    seeds = np.array([sub[~side].mean(axis=0), sub[side].mean(axis=0)])
-                side = np.sum((xy - seeds[0]) ** 2, axis=1) > np.sum((xy - seeds[1]) ** 2, axis=1)
+                    seeds = np.array([_mean_in_order(xs[~side], ys[~side]), _mean_in_order(xs[side], ys[side])])
+                side = _second_is_nearer(x, y, seeds)
                 parts = [~side, side]
         if parts is None:
-            x = xy[:, 0]
             lo, hi = np.percentile(x, [1, 99])
             if hi - lo > cfg.split_width_m:
                 t = _otsu_threshold(x)
@@ -749,6 +750,18 @@ def _far_side_of_jumps(depth: np.ndarray, fg: np.ndarray, jump_m: float) -> np.n
 # does not jump from itself).
 _FAR_AWAY_M = 1.0e9
 _CROSS = cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3))
+
+
+def _second_is_nearer(x: np.ndarray, y: np.ndarray, seeds: np.ndarray) -> np.ndarray:
+    """(n,) bool: the point (x, y) is nearer seeds[1] than seeds[0] (squared distances in the plane,
+    summed x then y: the same numbers as summing an (n, 2) array's rows)."""
+    return (x - seeds[0, 0]) ** 2 + (y - seeds[0, 1]) ** 2 > (x - seeds[1, 0]) ** 2 + (y - seeds[1, 1]) ** 2
+
+
+def _mean_in_order(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """(2,) the mean of the points (x, y), summed in order: the same numbers as the mean over the
+    rows of an (n, 2) array (numpy adds the rows one after the other; a 1D sum would pair them)."""
+    return np.array([np.cumsum(x)[-1], np.cumsum(y)[-1]]) / len(x)
 
 
 def _otsu_threshold(x: np.ndarray, bins: int = 128) -> float:
