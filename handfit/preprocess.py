@@ -520,12 +520,27 @@ class Preprocessor:
         cfg = self.cfg
         if not hands or not fragments or cfg.attach_distance_m <= 0:
             return hands, []
-        trees = [cKDTree(h.xyz[::4]) for h in hands]
+        bound = cfg.attach_distance_m + cfg.attach_margin_m
+        samples = [h.xyz[::4] for h in hands]
+        boxes = [(pts.min(axis=0), pts.max(axis=0)) for pts in samples]
+        # A tree is built only for a hand some fragment comes near, and as an unbalanced,
+        # non-compact tree (half the building time; the nearest distance found is the same).
+        trees: list[cKDTree | None] = [None] * len(hands)
         joined: list[list[_Region]] = [[h] for h in hands]
         loose = []
         for frag in fragments:
-            d = np.array([t.query(frag.xyz[::4], distance_upper_bound=cfg.attach_distance_m + cfg.attach_margin_m)[0].min()
-                          for t in trees])
+            query = frag.xyz[::4]
+            lo, hi = query.min(axis=0), query.max(axis=0)
+            d = np.full(len(hands), np.inf)
+            for i, (h_lo, h_hi) in enumerate(boxes):
+                # The boxes' distance bounds every pair's from below: beyond the search radius
+                # (with a nanometre to spare for rounding) the tree would find nothing (inf).
+                gap = np.maximum(np.maximum(lo - h_hi, h_lo - hi), 0.0)
+                if np.sqrt(gap @ gap) > bound + 1e-9:
+                    continue
+                if trees[i] is None:
+                    trees[i] = cKDTree(samples[i], balanced_tree=False, compact_nodes=False)
+                d[i] = trees[i].query(query, distance_upper_bound=bound)[0].min()
             order = np.argsort(d)
             if d[order[0]] > cfg.attach_distance_m:
                 continue                                  # not a part of either hand
