@@ -580,7 +580,10 @@ class Preprocessor:
             return region, palm_r
         # 3. The parts beyond the palm: fingers, thumb, forearm.
         offset = region.xyz - centre
-        far = np.linalg.norm(offset, axis=1) > cfg.forearm_search_ratio * palm_r
+        # |offset| as np.linalg.norm(offset, axis=1) computes it (the squares summed x, y, z in
+        # order), on the columns: a third of its cost.
+        ox, oy, oz = offset[:, 0], offset[:, 1], offset[:, 2]
+        far = np.sqrt((ox * ox + oy * oy) + oz * oz) > cfg.forearm_search_ratio * palm_r
         if not far.any():
             return region, palm_r
         far_mask = np.zeros_like(mask)
@@ -593,7 +596,7 @@ class Preprocessor:
         if thickness[arm] < cfg.forearm_min_thickness_ratio * palm_r:
             return region, palm_r  # no forearm in view: only thin parts (fingers) beyond the palm
         # 4. Cut perpendicular to the palm -> forearm direction, then keep the part holding the palm.
-        direction = offset[part_of == arm].mean(axis=0)
+        direction = np.compress(part_of == arm, offset, axis=0).mean(axis=0)  # = offset[part_of == arm]
         direction /= np.linalg.norm(direction)
         keep = offset @ direction <= cfg.wrist_cut_ratio * palm_r
         keep_mask = np.zeros_like(mask)
