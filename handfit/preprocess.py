@@ -496,8 +496,8 @@ class Preprocessor:
         """
         cfg = self.cfg
         # Labels only (OpenCV's statistics cost four times the labelling: they visit every pixel);
-        # the areas come from the foreground pixels' labels. Labels are numbered in raster order of
-        # the regions' first pixels, and each region's pixels are listed in raster order.
+        # the labels are connectedComponentsWithStats' (the same algorithm), the areas are counted
+        # on the foreground pixels alone, and each region's pixels are listed in raster order.
         n, labels = cv2.connectedComponents(fg.view(np.uint8), connectivity=4)
         index = np.flatnonzero(fg)  # raster order (np.nonzero is slower on 2D arrays)
         label_of = labels.ravel()[index]
@@ -709,7 +709,7 @@ def _grow_into_weak(fg: np.ndarray, depth: np.ndarray, background: np.ndarray, b
     near &= ~fg_box
     k = (cfg.weak_window_px, cfg.weak_window_px)
     # The window sums: of the difference on the near pixels (float32) and the count of near pixels
-    # (an integer, exact in uint8 up to a 15 x 15 window: a quarter of the float32 filter's work).
+    # (an integer, exact in uint8 up to a 15 x 15 window, in a third of the float32 filter's time).
     # (cv2.copyTo with a mask zeroes the rest, also where the difference is NaN.)
     near_u8 = near.view(np.uint8)
     num = cv2.boxFilter(cv2.copyTo(diff, near_u8), -1, k, normalize=False, borderType=cv2.BORDER_CONSTANT)
