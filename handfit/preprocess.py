@@ -265,11 +265,13 @@ class _Region:
 
     @property
     def centroid(self) -> np.ndarray:
-        return self.xyz.mean(axis=0)
+        # The mean of xyz, as xyz.mean(axis=0) computes it (numpy adds the rows of an (n, 3) array
+        # one after the other, which is each column's running sum), at half its cost.
+        return np.array([np.cumsum(self.xyz[:, k])[-1] for k in range(3)]) / len(self.xyz)
 
     def subset(self, keep: np.ndarray) -> "_Region":
         part = _Region(self.v[keep], self.u[keep], self.z[keep])
-        part.xyz = self.xyz[keep]
+        part.xyz = np.compress(keep, self.xyz, axis=0)  # = xyz[keep], several times faster for (n, 3)
         return part
 
 
@@ -324,13 +326,14 @@ def normalized_gaussian(depth: np.ndarray, mask: np.ndarray, sigma_px: float) ->
     of the masked pixels of its 3x3 window, so zeros and pixels of other surfaces do not pull it.
     Returns (H, W) float32, 0 outside the mask.
     """
-    m = mask.astype(np.float32)
-    num = cv2.GaussianBlur(np.where(mask, depth, 0).astype(np.float32), (3, 3), sigma_px,
+    mask_u8 = np.asarray(mask, dtype=bool).view(np.uint8)
+    # (cv2.copyTo with a mask zeroes the rest: np.where's result, at a fraction of its cost.)
+    num = cv2.GaussianBlur(cv2.copyTo(np.asarray(depth, dtype=np.float32), mask_u8), (3, 3), sigma_px,
                            borderType=cv2.BORDER_CONSTANT)
-    den = cv2.GaussianBlur(m, (3, 3), sigma_px, borderType=cv2.BORDER_CONSTANT)
-    out = np.zeros_like(num)
-    np.divide(num, den, out=out, where=mask & (den > 0))
-    return out
+    den = cv2.GaussianBlur(mask_u8.astype(np.float32), (3, 3), sigma_px, borderType=cv2.BORDER_CONSTANT)
+    # On the mask den > 0 (the centre weight is the window's largest), so the quotient is only
+    # needed there; cv2.divide's value where den = 0 is discarded by the masked copy.
+    return cv2.copyTo(cv2.divide(num, den), mask_u8)
 
 
 class Preprocessor:
@@ -389,7 +392,7 @@ class Preprocessor:
 
         # Steps 2-3 work on the foreground's bounding box only (a hand is a small part of a frame);
         # a 2-pixel margin keeps the 3x3 windows at the box's edge unchanged.
-        bu, bv, bw, bh = cv2.boundingRect(fg.astype(np.uint8))
+        bu, bv, bw, bh = cv2.boundingRect(fg.view(np.uint8))
         v0, u0 = max(bv - 2, 0), max(bu - 2, 0)
         box = (slice(v0, min(bv + bh + 2, depth.shape[0])), slice(u0, min(bu + bw + 2, depth.shape[1])))
         fg_box, depth_box = fg[box], depth[box]
@@ -401,14 +404,14 @@ class Preprocessor:
 
         # 3. Flying pixels and the rim. Zeros outside the foreground enter the median on purpose:
         # a pixel with mostly empty neighbours has median 0 and goes too (an isolated rim pixel).
-        z_fg = np.where(fg_box, depth_box, 0).astype(np.float32)
+        z_fg = cv2.copyTo(depth_box, fg_box.view(np.uint8))  # zeros outside the foreground
         median = cv2.medianBlur(z_fg, 3)
-        fg_box = fg_box & (np.abs(z_fg - median) <= cfg.flying_jump_m)
+        fg_box = fg_box & (cv2.absdiff(z_fg, median) <= cfg.flying_jump_m)
         erosion = cfg.rim_erosion_px if mode == "nearest" else cfg.rim_erosion_with_background_px
         if erosion > 0:
             size = 2 * erosion + 1
-            fg_box = cv2.erode(fg_box.astype(np.uint8), np.ones((size, size), np.uint8),
-                               borderType=cv2.BORDER_CONSTANT, borderValue=0).astype(bool)
+            fg_box = cv2.erode(fg_box.view(np.uint8), np.ones((size, size), np.uint8),
+                               borderType=cv2.BORDER_CONSTANT, borderValue=0).view(bool)
 
         # 4. Regions (4-connected, so no diagonal step leaks across a cut); speckle dropped.
         regions = self._regions(depth_box, fg_box, offset=(v0, u0)) if fg_box.size else []
@@ -474,11 +477,14 @@ class Preprocessor:
         # A one-pixel margin so the crop's border does not change the 3x3 window.
         a0, a1, b0, b1 = max(v0 - 1, 0), min(v1 + 1, h), max(u0 - 1, 0), min(u1 + 1, w)
         crop = normalized_gaussian(depth[a0:a1, b0:b1], mask[a0:a1, b0:b1], cfg.gaussian_sigma_px)
-        depth_filtered[a0:a1, b0:b1][mask[a0:a1, b0:b1]] = crop[mask[a0:a1, b0:b1]]
-        keep = (region.u % cfg.stride == 0) & (region.v % cfg.stride == 0)
+        np.copyto(depth_filtered[a0:a1, b0:b1], crop, where=mask[a0:a1, b0:b1])
+        if cfg.stride & (cfg.stride - 1) == 0:
+            keep = ((region.u | region.v) & (cfg.stride - 1)) == 0  # a power of 2: both divisible, without %
+        else:
+            keep = (region.u % cfg.stride == 0) & (region.v % cfg.stride == 0)
         u, v = region.u[keep], region.v[keep]
         points = back_project(u, v, depth_filtered[v, u], K)
-        return points, np.stack([u, v], axis=1).astype(np.int64), mask, (u0, v0, u1 - u0, v1 - v0)
+        return points, np.stack([u, v], axis=1).astype(np.int64, copy=False), mask, (u0, v0, u1 - u0, v1 - v0)
 
     # ----------------------------------------------------------------------------------------
     def _regions(self, depth: np.ndarray, fg: np.ndarray, offset: tuple[int, int]) -> list[_Region]:
@@ -489,16 +495,19 @@ class Preprocessor:
         pixel coordinates; those under min_hand_pixels can only be parts of a hand (see _attach).
         """
         cfg = self.cfg
-        n, labels, stats, _ = cv2.connectedComponentsWithStats(fg.astype(np.uint8), connectivity=4)
+        # Labels only (OpenCV's statistics cost four times the labelling: they visit every pixel);
+        # the labels are connectedComponentsWithStats' (the same algorithm), the areas are counted
+        # on the foreground pixels alone, and each region's pixels are listed in raster order.
+        n, labels = cv2.connectedComponents(fg.view(np.uint8), connectivity=4)
+        index = np.flatnonzero(fg)  # raster order (np.nonzero is slower on 2D arrays)
+        label_of = labels.ravel()[index]
+        area = np.bincount(label_of, minlength=n)
         regions = []
         smallest = max(cfg.speckle_min_pixels, 1)
-        for k in np.flatnonzero(stats[:, cv2.CC_STAT_AREA] >= smallest):
+        for k in np.flatnonzero(area >= smallest):
             if k == 0:
-                continue  # the background label
-            x0, y0 = stats[k, cv2.CC_STAT_LEFT], stats[k, cv2.CC_STAT_TOP]
-            ww, hh = stats[k, cv2.CC_STAT_WIDTH], stats[k, cv2.CC_STAT_HEIGHT]
-            vv, uu = np.nonzero(labels[y0:y0 + hh, x0:x0 + ww] == k)
-            vv, uu = vv + y0, uu + x0
+                continue  # the background label (it has no foreground pixels)
+            vv, uu = np.divmod(index[label_of == k], fg.shape[1])
             regions.append(_Region(vv + offset[0], uu + offset[1], depth[vv, uu]))
         return regions
 
@@ -512,12 +521,27 @@ class Preprocessor:
         cfg = self.cfg
         if not hands or not fragments or cfg.attach_distance_m <= 0:
             return hands, []
-        trees = [cKDTree(h.xyz[::4]) for h in hands]
+        bound = cfg.attach_distance_m + cfg.attach_margin_m
+        samples = [h.xyz[::4] for h in hands]
+        boxes = [(pts.min(axis=0), pts.max(axis=0)) for pts in samples]
+        # A tree is built only for a hand some fragment comes near, and as an unbalanced,
+        # non-compact tree (half the building time; the nearest distance found is the same).
+        trees: list[cKDTree | None] = [None] * len(hands)
         joined: list[list[_Region]] = [[h] for h in hands]
         loose = []
         for frag in fragments:
-            d = np.array([t.query(frag.xyz[::4], distance_upper_bound=cfg.attach_distance_m + cfg.attach_margin_m)[0].min()
-                          for t in trees])
+            query = frag.xyz[::4]
+            lo, hi = query.min(axis=0), query.max(axis=0)
+            d = np.full(len(hands), np.inf)
+            for i, (h_lo, h_hi) in enumerate(boxes):
+                # The boxes' distance bounds every pair's from below: beyond the search radius
+                # (with a nanometre to spare for rounding) the tree would find nothing (inf).
+                gap = np.maximum(np.maximum(lo - h_hi, h_lo - hi), 0.0)
+                if np.sqrt(gap @ gap) > bound + 1e-9:
+                    continue
+                if trees[i] is None:
+                    trees[i] = cKDTree(samples[i], balanced_tree=False, compact_nodes=False)
+                d[i] = trees[i].query(query, distance_upper_bound=bound)[0].min()
             order = np.argsort(d)
             if d[order[0]] > cfg.attach_distance_m:
                 continue                                  # not a part of either hand
@@ -556,7 +580,10 @@ class Preprocessor:
             return region, palm_r
         # 3. The parts beyond the palm: fingers, thumb, forearm.
         offset = region.xyz - centre
-        far = np.linalg.norm(offset, axis=1) > cfg.forearm_search_ratio * palm_r
+        # |offset| as np.linalg.norm(offset, axis=1) computes it (the squares summed x, y, z in
+        # order), on the columns: a third of its cost.
+        ox, oy, oz = offset[:, 0], offset[:, 1], offset[:, 2]
+        far = np.sqrt((ox * ox + oy * oy) + oz * oz) > cfg.forearm_search_ratio * palm_r
         if not far.any():
             return region, palm_r
         far_mask = np.zeros_like(mask)
@@ -569,7 +596,7 @@ class Preprocessor:
         if thickness[arm] < cfg.forearm_min_thickness_ratio * palm_r:
             return region, palm_r  # no forearm in view: only thin parts (fingers) beyond the palm
         # 4. Cut perpendicular to the palm -> forearm direction, then keep the part holding the palm.
-        direction = offset[part_of == arm].mean(axis=0)
+        direction = np.compress(part_of == arm, offset, axis=0).mean(axis=0)  # = offset[part_of == arm]
         direction /= np.linalg.norm(direction)
         keep = offset @ direction <= cfg.wrist_cut_ratio * palm_r
         keep_mask = np.zeros_like(mask)
@@ -586,27 +613,27 @@ class Preprocessor:
         the region is wider than one hand can be. Each part must still be a hand's size.
         """
         cfg = self.cfg
-        xy = region.xyz[:, :2]
+        # x and y as contiguous columns: the (n, 3) array's strided columns make every pass slower.
+        x, y = np.ascontiguousarray(region.xyz[:, 0]), np.ascontiguousarray(region.xyz[:, 1])
         parts = None
         if len(self._tracks) == 2:
-            lo = xy.min(axis=0) - cfg.split_margin_m
-            hi = xy.max(axis=0) + cfg.split_margin_m
+            lo = np.array([x.min(), y.min()]) - cfg.split_margin_m
+            hi = np.array([x.max(), y.max()]) + cfg.split_margin_m
             seeds = np.array([t.centroid[:2] for t in self._tracks])
             if np.all((seeds >= lo) & (seeds <= hi)):
                 # 2-means in the x-y plane started from the previous centroids (a few Lloyd steps:
                 # the hands move little between frames).
                 # The means are found on every 8th point (the same result to well under a
                 # millimetre, at an eighth of the cost); every point is then assigned once.
-                sub = xy[::8]
+                xs, ys = x[::8], y[::8]
                 for _ in range(5):
-                    side = (np.sum((sub - seeds[0]) ** 2, axis=1) > np.sum((sub - seeds[1]) ** 2, axis=1))
+                    side = _second_is_nearer(xs, ys, seeds)
                     if side.all() or not side.any():
                         break
-                    seeds = np.array([sub[~side].mean(axis=0), sub[side].mean(axis=0)])
-                side = np.sum((xy - seeds[0]) ** 2, axis=1) > np.sum((xy - seeds[1]) ** 2, axis=1)
+                    seeds = np.array([_mean_in_order(xs[~side], ys[~side]), _mean_in_order(xs[side], ys[side])])
+                side = _second_is_nearer(x, y, seeds)
                 parts = [~side, side]
         if parts is None:
-            x = xy[:, 0]
             lo, hi = np.percentile(x, [1, 99])
             if hi - lo > cfg.split_width_m:
                 t = _otsu_threshold(x)
@@ -668,46 +695,92 @@ def _grow_into_weak(fg: np.ndarray, depth: np.ndarray, background: np.ndarray, b
         return fg
     # Only around the foreground: a fingertip's last millimetres touch the rest of the finger.
     pad = 4 * cfg.weak_window_px
-    bu, bv, bw, bh = cv2.boundingRect(fg.astype(np.uint8))
+    bu, bv, bw, bh = cv2.boundingRect(fg.view(np.uint8))
     box = (slice(max(bv - pad, 0), min(bv + bh + pad, fg.shape[0])),
            slice(max(bu - pad, 0), min(bu + bw + pad, fg.shape[1])))
-    diff = np.where(both_valid[box], background[box] - depth[box], 0.0).astype(np.float32)
+    fg_box = fg[box]
+    # The difference to the reference frame; it is read only where both are measured (near below),
+    # so the pixels with no measurement need not be zeroed first.
+    diff = background[box] - depth[box]
     # 1. The difference averaged over the near-desk pixels of each window (the hand's own
     #    pixels, far in front of the desk, would otherwise spill weak foreground all around it).
-    near = (both_valid[box] & ~fg[box] & (np.abs(diff) < cfg.background_threshold_m)).astype(np.float32)
+    near = np.abs(diff) < cfg.background_threshold_m
+    near &= both_valid[box]
+    near &= ~fg_box
     k = (cfg.weak_window_px, cfg.weak_window_px)
-    num = cv2.boxFilter(diff * near, -1, k, normalize=False, borderType=cv2.BORDER_CONSTANT)
-    den = cv2.boxFilter(near, -1, k, normalize=False, borderType=cv2.BORDER_CONSTANT)
-    mean = num / np.maximum(den, 1.0)
-    weak = (near > 0) & (mean > cfg.weak_threshold_m) & (diff > 0.5 * cfg.weak_threshold_m)
+    # The window sums: of the difference on the near pixels (float32) and the count of near pixels
+    # (an integer, exact in uint8 up to a 15 x 15 window, in a third of the float32 filter's time).
+    # (cv2.copyTo with a mask zeroes the rest, also where the difference is NaN.)
+    near_u8 = near.view(np.uint8)
+    num = cv2.boxFilter(cv2.copyTo(diff, near_u8), -1, k, normalize=False, borderType=cv2.BORDER_CONSTANT)
+    den = cv2.boxFilter(near_u8, _window_count_dtype(cfg), k, normalize=False, borderType=cv2.BORDER_CONSTANT)
+    # A near pixel counts itself, so den >= 1 wherever the mean is used; elsewhere cv2.divide's
+    # 0 / 0 is masked out below (and, unlike numpy's, does not warn).
+    mean = cv2.divide(num, den, dtype=cv2.CV_32F)
+    weak = mean > cfg.weak_threshold_m
+    weak &= near
+    weak &= diff > 0.5 * cfg.weak_threshold_m
     if not weak.any():
         return fg
     # 2. Hysteresis: weak pixels count only in a 4-connected region holding strong foreground.
-    both = (fg[box] | weak).astype(np.uint8)
-    n, labels = cv2.connectedComponents(both, connectivity=4)
-    keep = np.bincount(labels[fg[box]], minlength=n) > 0
-    keep[0] = False
+    #    A weak pixel is connected to the foreground exactly when its region of weak pixels alone
+    #    touches a foreground pixel (the path's weak part ends next to the first foreground pixel),
+    #    so only the few weak pixels are labelled, on their own bounding box.
+    vw, uw = np.divmod(np.flatnonzero(weak), weak.shape[1])  # (np.nonzero is slower on 2D arrays)
+    a0, b0 = int(vw.min()), int(uw.min())
+    n, labels = cv2.connectedComponents(weak[a0:int(vw.max()) + 1, b0:int(uw.max()) + 1].view(np.uint8),
+                                        connectivity=4)
+    label_of = labels[vw - a0, uw - b0]
+    touches = np.zeros(vw.shape, bool)
+    hh, ww = fg_box.shape
+    for dv, du in ((-1, 0), (1, 0), (0, -1), (0, 1)):
+        v, u = vw + dv, uw + du
+        inside = (v >= 0) & (v < hh) & (u >= 0) & (u < ww)
+        touches[inside] |= fg_box[v[inside], u[inside]]
+    keep = np.zeros(n, bool)
+    keep[label_of[touches]] = True
+    kept = keep[label_of]
     out = fg.copy()
-    vw, uw = np.nonzero(weak)
-    kept = keep[labels[vw, uw]]
     out[box][vw[kept], uw[kept]] = True
     return out
 
 
+def _window_count_dtype(cfg: PreprocessConfig) -> int:
+    """The OpenCV depth that holds a count of pixels in a weak_window_px window exactly."""
+    return cv2.CV_8U if cfg.weak_window_px ** 2 <= 255 else cv2.CV_32F
+
+
 def _far_side_of_jumps(depth: np.ndarray, fg: np.ndarray, jump_m: float) -> np.ndarray:
-    """(h, w) bool: the farther pixel of every pair of foreground 4-neighbours more than jump_m apart."""
-    z = np.where(fg, depth, 0).astype(np.float32)
-    far = np.zeros(fg.shape, bool)
-    for axis in (0, 1):
-        a = [slice(None), slice(None)]
-        b = [slice(None), slice(None)]
-        a[axis], b[axis] = slice(None, -1), slice(1, None)
-        a, b = tuple(a), tuple(b)
-        za, zb = z[a], z[b]
-        jump = fg[a] & fg[b] & (np.abs(za - zb) > jump_m)
-        far[a] |= jump & (za > zb)
-        far[b] |= jump & (zb > za)
+    """(h, w) bool: the farther pixel of every pair of foreground 4-neighbours more than jump_m apart.
+
+    A pixel is the farther one of such a pair exactly when its depth minus the smallest depth of
+    its foreground 4-neighbours exceeds jump_m (rounding is monotone, so the largest difference is
+    the difference to the smallest depth); non-foreground pixels are set far away so they are never
+    the nearer one, and the image border replicates the pixel itself (a difference of 0).
+    """
+    z = cv2.copyTo(depth, fg.view(np.uint8), np.full(fg.shape, _FAR_AWAY_M, np.float32))
+    nearest = cv2.erode(z, _CROSS, borderType=cv2.BORDER_REPLICATE)
+    far = (z - nearest) > jump_m
+    far &= fg
     return far
+
+
+# A depth beyond any measurement (metres), and the 4-neighbourhood (with its centre, harmless: a pixel
+# does not jump from itself).
+_FAR_AWAY_M = 1.0e9
+_CROSS = cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3))
+
+
+def _second_is_nearer(x: np.ndarray, y: np.ndarray, seeds: np.ndarray) -> np.ndarray:
+    """(n,) bool: the point (x, y) is nearer seeds[1] than seeds[0] (squared distances in the plane,
+    summed x then y: the same numbers as summing an (n, 2) array's rows)."""
+    return (x - seeds[0, 0]) ** 2 + (y - seeds[0, 1]) ** 2 > (x - seeds[1, 0]) ** 2 + (y - seeds[1, 1]) ** 2
+
+
+def _mean_in_order(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """(2,) the mean of the points (x, y), summed in order: the same numbers as the mean over the
+    rows of an (n, 2) array (numpy adds the rows one after the other; a 1D sum would add in pairs)."""
+    return np.array([np.cumsum(x)[-1], np.cumsum(y)[-1]]) / len(x)
 
 
 def _otsu_threshold(x: np.ndarray, bins: int = 128) -> float:
