@@ -488,6 +488,7 @@ class PressDetector:
         cfg = self.cfg
         out = heights.copy()
         for hand in range(N_HANDS):
+            falls = {}                       # finger -> the height its strike-shaped fall stopped at
             for f, finger in enumerate(self._fingers[hand]):
                 h = float(heights[hand, f])
                 out[hand, f] = h - finger.floor_shift
@@ -501,14 +502,21 @@ class PressDetector:
                 (t0, h0), _, (t2, h2), (_, h3) = finger.raw
                 if (h0 - h2 >= cfg.floor_drop_m and (h0 - h2) / (t2 - t0) >= cfg.floor_speed_mps
                         and abs(h3 - h2) <= cfg.floor_plateau_m):
-                    finger.floor_samples.append(min(h2, h3))
-                    while len(finger.floor_samples) > cfg.floor_window:
-                        finger.floor_samples.popleft()
-                    if len(finger.floor_samples) >= cfg.floor_samples:
-                        shift = float(np.median(finger.floor_samples)) - cfg.floor_ref_m
-                        # The shift changes only in the frame after a strike's bottom: a
-                        # touch-down it makes then is that strike, read a frame late.
-                        finger.floor_shift = min(max(shift, -cfg.floor_lower_max_m), cfg.floor_raise_max_m)
+                    falls[f] = min(h2, h3)
+            if not falls:
+                continue
+            # A neighbour dragged down with a strike falls in the same frames and stops above the
+            # striking finger: of one hand's falls only the lowest is a strike.
+            f = min(falls, key=falls.get)
+            finger = self._fingers[hand][f]
+            finger.floor_samples.append(falls[f])
+            while len(finger.floor_samples) > cfg.floor_window:
+                finger.floor_samples.popleft()
+            if len(finger.floor_samples) >= cfg.floor_samples:
+                shift = float(np.median(finger.floor_samples)) - cfg.floor_ref_m
+                # The shift changes only in the frame after a strike's bottom: a touch-down it
+                # makes then is that strike, read a frame late.
+                finger.floor_shift = min(max(shift, -cfg.floor_lower_max_m), cfg.floor_raise_max_m)
         return out
 
     def _check_inputs(self, t, heights, key_index, confidence, velocities):
