@@ -344,7 +344,7 @@ class Tracker:
         except Exception:
             pass
 
-    def _assign_by_model(self, hands: dict, loose: tuple[np.ndarray, np.ndarray] | None = None) -> dict:
+    def _assign_by_model(self, hands: dict, loose: tuple[np.ndarray, np.ndarray]) -> dict:
         """Give each measurement to the hand whose last fitted skin is nearer.
 
         Two hands that touch (thumbs together over the space bar) come out of preprocessing as
@@ -352,9 +352,8 @@ class Tracker:
         know better. Loose parts (a thumb cut off from both hands by its outline, near both:
         Observation.loose_points) are decided the same way, and dropped when within reach of
         neither skin. hands: {"left": (points (n, 3), pixels (n, 2)), "right": ...}; loose:
-        (points (m, 3), pixels (m, 2)) or None.
+        (points (m, 3), pixels (m, 2)), possibly empty.
         """
-        loose = loose if loose is not None else (np.zeros((0, 3)), np.zeros((0, 2), np.int64))
         P = np.concatenate([hands[h][0] for h in HANDS] + [loose[0]])
         U = np.concatenate([hands[h][1] for h in HANDS] + [loose[1]])
         n_left, n_right = len(hands["left"][0]), len(hands["right"][0])

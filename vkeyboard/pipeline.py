@@ -113,9 +113,9 @@ class Pipeline:
         # A new track earns the right to type: its fingers settle over its first frames (the
         # tracker's refits snap them into place), and nothing should be typed meanwhile.
         for k, s in enumerate(states):
+            if s.initialised:
+                self.detector.forget_floor(k)           # a new fit, a new bias
             if s.initialised or not s.present:
-                if self._track_start[k] is not None or s.initialised:
-                    self.detector.forget_floor(k)       # a new fit, a new bias
                 self._track_start[k] = frame.timestamp if s.present else None
         warm = self.press_cfg.warmup_s
         conf = np.array([s.confidence * (min(1.0, (frame.timestamp - self._track_start[k]) / warm) if warm > 0 else 1.0)

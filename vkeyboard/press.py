@@ -236,9 +236,10 @@ class Phase(Enum):
 
 
 class _Finger:
-    """One finger's state; times in seconds, heights in metres."""
+    """One finger's state; times in seconds, heights in metres; floor_window: how many floor
+    samples it keeps (PressConfig.floor_window)."""
 
-    def __init__(self):
+    def __init__(self, floor_window: int):
         self.phase = Phase.IDLE
         self.code: str | None = None          # the key this finger holds (until its key-up is out)
         self.down_t = -math.inf               # when it went down
@@ -253,12 +254,14 @@ class _Finger:
         self.history: deque[tuple[float, float, float]] = deque()
         # The contact floor: the last raw heights (t, h) and the heights of recognised strikes.
         self.raw: deque[tuple[float, float]] = deque(maxlen=4)
-        self.floor_samples: deque[float] = deque()
+        self.floor_samples: deque[float] = deque(maxlen=floor_window)
         self.floor_shift = 0.0                 # metres subtracted from this finger's heights
 
 
 # Touch-downs being decided: the events of later frames wait behind them (see _deliver).
 _WAITING = (Phase.PENDING, Phase.CONFIRM, Phase.AIM)
+# A finger that has struck: pressing, or its strike being decided.
+_STRUCK = (Phase.DOWN,) + _WAITING
 
 # How one frame's sample of a finger is read.
 _LOST, _GLITCH, _TRACKED = "lost", "glitch", "tracked"
@@ -285,11 +288,11 @@ class PressDetector:
 
     def reset(self) -> None:
         """Forget everything, without events (call release_all first if keys may be down)."""
-        self._fingers = [[_Finger() for _ in range(N_FINGERS)] for _ in range(N_HANDS)]
+        self._fingers = [[_Finger(self.cfg.floor_window) for _ in range(N_FINGERS)] for _ in range(N_HANDS)]
         self._resting = [False] * N_HANDS
         self._held: dict[str, int] = {}   # code -> number of fingers holding it
         self._last_t = -math.inf
-        # Events held back behind a touch-down still being decided (PENDING or CONFIRM), so that
+        # Events held back behind a touch-down still being decided (_WAITING), so that
         # keys go out in the order they were struck: (sort key, KeyEvent), see _emit.
         self._outbox: list[tuple[tuple, KeyEvent]] = []
 
@@ -329,7 +332,7 @@ class PressDetector:
         cfg = self.cfg
         heights = self._relative_to_floor(t, heights)
         ups: list[tuple[str, int, int]] = []
-        downs: list[tuple[str, int, int, float]] = []   # code, hand, finger, crossing time
+        downs: list[tuple[str, int, int, float, float]] = []   # code, hand, finger, crossing time, touch frame
 
         # 1. Key-ups held back by the minimum dwell that are now due.
         for hand in range(N_HANDS):
@@ -375,11 +378,14 @@ class PressDetector:
                         finger.phase = Phase.BLOCKED
             self._resting[hand] = resting
 
-            # 5. This frame's strikes: one finger of a hand at a time (see _sympathetic).
-            strikes = {f: self._strike_speed(fingers[f], t, resting, int(key_index[hand, f]))
-                       for f in range(N_FINGERS)
-                       if fingers[f].phase is Phase.IDLE and kinds[f] == _TRACKED and contact[f]}
-            strikes = self._sympathetic(fingers, t, strikes, heights[hand], seen[hand], key_index[hand] >= 0)
+            # 5. This frame's strikes that press: one finger of a hand at a time (see _pressing).
+            speeds = {}
+            for f in range(N_FINGERS):
+                if fingers[f].phase is Phase.IDLE and kinds[f] == _TRACKED and contact[f]:
+                    speed = self._strike_speed(fingers[f], t, resting)
+                    if speed is not None:
+                        speeds[f] = speed
+            pressing = self._pressing(fingers, t, speeds, heights[hand], seen[hand], key_index[hand] >= 0)
 
             # 6. Each finger's transition.
             for f, finger in enumerate(fingers):
@@ -425,7 +431,7 @@ class PressDetector:
                         self._press(finger, hand, f, t, downs)
                 elif finger.phase is Phase.IDLE:
                     if contact[f]:
-                        if strikes.get(f) is not None:
+                        if f in pressing:
                             # Off the keys at touch-down (a thumb landing just beside the space
                             # bar): the aim may still bring it onto one.
                             k = int(key_index[hand, f])
@@ -509,9 +515,7 @@ class PressDetector:
             # striking finger: of one hand's falls only the lowest is a strike.
             f = min(falls, key=falls.get)
             finger = self._fingers[hand][f]
-            finger.floor_samples.append(falls[f])
-            while len(finger.floor_samples) > cfg.floor_window:
-                finger.floor_samples.popleft()
+            finger.floor_samples.append(falls[f])          # the last floor_window are kept
             if len(finger.floor_samples) >= cfg.floor_samples:
                 shift = float(np.median(finger.floor_samples)) - cfg.floor_ref_m
                 # The shift changes only in the frame after a strike's bottom: a touch-down it
@@ -564,11 +568,11 @@ class PressDetector:
         finger.last_h, finger.last_t = h, t
         return _TRACKED
 
-    def _sympathetic(self, fingers: list[_Finger], t: float, strikes: dict, heights: np.ndarray,
-                     seen: np.ndarray, on_key: np.ndarray) -> dict:
-        """This frame's strikes of one hand without those that only follow another finger.
+    def _pressing(self, fingers: list[_Finger], t: float, speeds: dict[int, float], heights: np.ndarray,
+                  seen: np.ndarray, on_key: np.ndarray) -> set[int]:
+        """Which of this frame's strikes of one hand press.
 
-        strikes: {finger: its strike speed (m/s), or None for a touch-down that is no strike}.
+        speeds: {finger: its strike speed (m/s)} for the fingers whose touch-down is a strike.
         When a finger strikes, its neighbours are dragged part of the way down with it (tendons
         and skin are shared), and the fitter, seeing the striking finger's data beside them,
         puts them lower still: they reach the desk in the same frame or the next. One hand
@@ -576,24 +580,18 @@ class PressDetector:
         of typists are several times that), so of the strikes in that window only the first is
         a press, and of those in one frame one the camera sees before one it does not (a hidden
         fingertip's height is the model's guess), one over a key before one beside the keys,
-        then the fastest, then the lowest; the others are no strikes (None). heights, seen,
-        on_key: (5,) this hand's fingers.
+        then the fastest, then the lowest. heights, seen, on_key: (5,) this hand's fingers.
+        With sympathy_window_s 0 every strike presses.
         """
         window = self.cfg.sympathy_window_s
-        live = {f: v for f, v in strikes.items() if v is not None}
-        if window <= 0 or not live:
-            return strikes
-        out = dict(strikes)
-        struck_before = any(g.phase in (Phase.DOWN, Phase.PENDING, Phase.CONFIRM, Phase.AIM)
-                            and t - window - _TIME_EPS_S <= g.last_press_t < t - _TIME_EPS_S
-                            for g in fingers)
-        first = None if struck_before else max(live, key=lambda f: (bool(seen[f]), bool(on_key[f]), live[f], -heights[f]))
-        for f in live:
-            if f != first:
-                out[f] = None
-        return out
+        if window <= 0 or not speeds:
+            return set(speeds)
+        if any(g.phase in _STRUCK and t - window - _TIME_EPS_S <= g.last_press_t < t - _TIME_EPS_S
+               for g in fingers):
+            return set()
+        return {max(speeds, key=lambda f: (bool(seen[f]), bool(on_key[f]), speeds[f], -heights[f]))}
 
-    def _strike_speed(self, finger: _Finger, t: float, resting: bool, key: int) -> float | None:
+    def _strike_speed(self, finger: _Finger, t: float, resting: bool) -> float | None:
         """The speed (m/s, downwards) of this touch-down if it is a key press, else None (the
         hand's confidence was checked before)."""
         cfg = self.cfg
@@ -686,6 +684,6 @@ class PressDetector:
             count = self._held.get(code, 0)
             self._held[code] = count + 1
             if count == 0:
-                key = (min(frame_t, t), 1, code not in MODIFIER_CODES, touch, hand, f)
+                key = (frame_t, 1, code not in MODIFIER_CODES, touch, hand, f)
                 events.append((key, KeyEvent(code, True, t)))
         return events
