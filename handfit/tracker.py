@@ -34,9 +34,14 @@ from .lm import LMConfig, LMSolver, scaled
 from .mesh import vertex_normals
 from .model import HandModel
 from .pmf import PMFConfig, PMFSolver
+from .skeleton import DOF_NAMES
 
 HANDS = ("left", "right")
 log = logging.getLogger("handfit.tracker")
+
+# The pose DOFs of each finger, thumb..little (handfit.skeleton.DOF_NAMES).
+_FINGER_DOFS = tuple(np.array([i for i, n in enumerate(DOF_NAMES) if n.startswith(f + "_")])
+                     for f in ("thumb", "index", "middle", "ring", "little"))
 
 
 @dataclass(frozen=True)
@@ -55,6 +60,11 @@ class TrackerConfig:
     typing_pose: bool = True           # try a typing (curled) hypothesis at initialisation
     init_prior_weight: float = 3.0     # pull towards the hypothesis' fingers while initialising
     predict_gain: float = 0.7          # fraction of the last frame's motion carried forward
+    # ...for a finger whose tip the last fit did not see (finger_observed below seen_min): its
+    # motion is the fit's guess, and carried forward it becomes a drift (the overhead camera's
+    # hidden fingertips curl up frame by frame).
+    predict_gain_unseen: float = 0.0
+    seen_min: float = 0.5
     retry_every: int = 5               # every so many frames one finger is refitted from neutral
     retry_iterations: int = 4
     retry_gain_m: float = 0.0001       # keep the refit if the symmetric error drops this much
@@ -74,6 +84,8 @@ class HandState:
     declared the track lost; initialised: this frame started a new track; ms: fitting time;
     finger_observed: (5,) 0..1, thumb..little: how well the camera sees each fingertip (0: hidden,
     its position is the model's guess; see LMSolver).
+    finger_refit: (5,) bool, thumb..little: this frame restarted the finger's fit (see
+    HandTrack.retry_finger), so its move since the last frame is the fit's, not the finger's.
     """
 
     label: str
@@ -88,6 +100,7 @@ class HandState:
     initialised: bool = False
     age: int = 0                     # frames this track has been followed
     finger_observed: np.ndarray = field(default_factory=lambda: np.zeros(5))
+    finger_refit: np.ndarray = field(default_factory=lambda: np.zeros(5, bool))
     ms: float = 0.0
 
 
@@ -118,6 +131,7 @@ class HandTrack:
         self.frames = 0
         self.low = 0
         self._observed = np.ones(5)       # per finger, how well the last fit saw its tip
+        self._refit = np.zeros(5, bool)   # per finger, restarted by this frame's fit
 
     # -- one frame --------------------------------------------------------------------------
     def update(self, data: HandData | None, K: np.ndarray) -> HandState:
@@ -130,6 +144,7 @@ class HandTrack:
             self.reset()
             return st
         self._coverage = None
+        self._refit = np.zeros(5, bool)
         if self.q is None:
             q, it = self.initialise(data, K)
             st.initialised = True
@@ -138,7 +153,7 @@ class HandTrack:
             if self.q_prev is not None:
                 # Constant-velocity prediction: a striking finger covers 2 cm in a frame or two,
                 # more than a few damped steps can follow from a standing start.
-                q0 = self.model.clamp(q0 + self.cfg.predict_gain * (self.q - self.q_prev))
+                q0 = self.model.clamp(q0 + self._predict_gains() * (self.q - self.q_prev))
             q, it = self._fit(data, q0, K, self.q)
             if self.cfg.solver == "lm" and self.cfg.retry_every > 0 and self.frames % self.cfg.retry_every == 0:
                 q = self.retry_finger(data, q, K)
@@ -157,6 +172,7 @@ class HandTrack:
         st.confidence = conf
         st.age = self.frames
         st.finger_observed = np.array(self._observed, dtype=float)
+        st.finger_refit = self._refit.copy()
         st.residual_m = self._residual
         st.iterations = it
         if self.low >= self.cfg.lost_frames:
@@ -164,6 +180,14 @@ class HandTrack:
             self.reset()
         st.ms = 1000.0 * (time.perf_counter() - t0)
         return st
+
+    def _predict_gains(self) -> np.ndarray:
+        """(30,) the fraction of each DOF's last motion carried into the next frame's start."""
+        gains = np.full(30, self.cfg.predict_gain)
+        for f, dofs in enumerate(_FINGER_DOFS):
+            if not self._observed[f] >= self.cfg.seen_min:
+                gains[dofs] = self.cfg.predict_gain_unseen
+        return gains
 
     def retry_finger(self, data: HandData, q: np.ndarray, K: np.ndarray) -> np.ndarray:
         """Give one finger (in turn) a fresh start from its natural typing posture.
@@ -174,7 +198,8 @@ class HandTrack:
         explains the data better (the symmetric error) repairs it within a few frames.
         """
         m = self.model
-        finger = ("thumb", "index", "middle", "ring", "little")[self._retry_turn % 5]
+        f_idx = self._retry_turn % 5
+        finger = ("thumb", "index", "middle", "ring", "little")[f_idx]
         self._retry_turn += 1
         q_alt = q.copy()
         for i, name in enumerate(m.dof_names):
@@ -188,6 +213,7 @@ class HandTrack:
         if after < before - self.cfg.retry_gain_m:
             self._coverage = (r.m2d_inliers, r.d2m_inliers)
             self._observed = r.finger_observed
+            self._refit[f_idx] = True
             return r.q
         return q
 

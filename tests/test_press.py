@@ -680,6 +680,31 @@ def test_a_quick_tap_while_the_hand_hovers_low_is_typed():
     assert _as_tuples(events) == [(2, "KEY_J", True), (3, "KEY_J", False)]
 
 
+def test_a_hidden_fingertip_restarted_onto_the_desk_does_not_press():
+    """The tracker restarts a finger's fit now and then (a finger curled out of its data). Seen
+    from above, a hidden fingertip can drop from 30 mm to the desk in that frame without having
+    moved: no key. The same drop of a fingertip the camera sees is measured, and types."""
+    ones = np.ones(2)
+    hidden = np.ones((2, 5))
+    hidden[RIGHT, INDEX] = 0.0
+    refit = np.zeros((2, 5), bool)
+    refit[RIGHT, INDEX] = True
+    none = np.zeros((2, 5), bool)
+    frames = [(30.0, none), (0.5, refit), (0.5, none), (0.5, none), (0.5, none)]
+    detectors = {}
+    for name, observed, expected in (("hidden", hidden, []), ("seen", np.ones((2, 5)), [(2, "KEY_J", True)])):
+        detector = detectors[name] = PressDetector(LAYOUT)
+        events = []
+        for k, (index_mm, restarted) in enumerate(frames):
+            events += detector.update(frame_time(k), *_with(index_mm), ones, observed=observed, refit=restarted)
+        assert _as_tuples(events) == expected
+    # Lifted and struck again, the hidden one types (after its confirming frame).
+    events = []
+    for k, index_mm in enumerate([20.0, 0.5, 0.5], start=len(frames)):
+        events += detectors["hidden"].update(frame_time(k), *_with(index_mm), ones, observed=hidden)
+    assert _as_tuples(events) == [(7, "KEY_J", True)]
+
+
 def test_works_with_a_key_plane_like_object():
     class KeyPlaneLike:
         layout = LAYOUT
@@ -694,6 +719,8 @@ def test_works_with_a_key_plane_like_object():
     (lambda d: d.update(0.0, np.zeros((2, 5)), np.zeros((2, 5), int), np.ones(2), np.ones(5)),
      "velocities must have shape"),
     (lambda d: d.update(float("nan"), np.zeros((2, 5)), np.zeros((2, 5), int), np.ones(2)), "t must be a finite"),
+    (lambda d: d.update(0.0, np.zeros((2, 5)), np.zeros((2, 5), int), np.ones(2), refit=np.zeros(5, bool)),
+     "refit must have shape"),
 ])
 def test_update_checks_its_inputs(call, message):
     with pytest.raises(ValueError, match=message):

@@ -40,3 +40,52 @@ def test_a_loose_thumb_goes_to_the_hand_whose_thumb_is_there_and_strays_are_drop
     # The hands' own measurements stay where they were.
     assert len(out["left"][0]) == len(hands["left"][0]) + 30
     assert len(out["right"][0]) == len(hands["right"][0]) + 30
+
+
+def _rendered(model, q):
+    """HandData of `model` at pose q over a desk 0.5 m from a camera looking at it (no noise)."""
+    from handfit.fitdata import Background, HandData, Silhouette
+    from handfit.render import render
+
+    K = np.array([[475.0, 0, 319.5], [0, 475.0, 239.5], [0, 0, 1.0]])
+    desk = [(np.array([0.0, 0.0, -1.0]), 0.50)]
+    depth = render([(model.vertices(q), model.faces)], K, np.eye(4), planes=desk).depth
+    bg = render([], K, np.eye(4), planes=desk).depth
+    hand = (depth > 0) & (depth < bg - 0.008)
+    v, u = np.nonzero(hand)
+    z = depth[v, u].astype(float)
+    P = np.stack([(u - K[0, 2]) * z / K[0, 0], (v - K[1, 2]) * z / K[1, 1], z], axis=1)
+    return HandData.from_depth(P, np.stack([u, v], 1), np.where(hand, depth, 0), K,
+                               Silhouette.from_mask(hand), Background(bg, 0.012)), K
+
+
+def test_a_finger_curled_out_of_its_data_is_restarted_and_reported_as_refit():
+    """The press detector must know which fingertips jumped because the fit restarted them."""
+    tracker = Tracker(TrackerConfig(workers=1, retry_every=1), seed=0)
+    track = tracker.tracks["right"]
+    m = track.model
+    truth = placed(m, 0.0)
+    data, K = _rendered(m, truth)
+    curled = truth.copy()
+    for joint, angle in (("pip_flex", 1.9), ("dip_flex", 1.3)):
+        curled[m.dof_names.index(f"middle_{joint}")] = angle
+    track.q, track.q_prev, track.frames, track._retry_turn = curled, curled, 4, 2   # the middle's turn
+    st = track.update(data, K)
+    tip_err = np.linalg.norm(st.fingertips[2] - m.fingertips(truth)[2])
+    assert st.finger_refit.tolist() == [False, False, True, False, False]
+    assert tip_err < 0.006
+    # The next frame restarts nobody (the ring finger's turn, and it fits already).
+    assert not track.update(data, K).finger_refit.any()
+
+
+def test_a_hidden_fingers_motion_is_not_carried_into_the_next_frame():
+    """Constant-velocity prediction for the palm and seen fingers only: an unseen fingertip's
+    motion is the fit's guess, and carried forward it would drift (the overhead camera)."""
+    cfg = TrackerConfig(workers=1, predict_gain=0.7, predict_gain_unseen=0.0)
+    track = Tracker(cfg).tracks["right"]
+    track._observed = np.array([1.0, 0.0, 1.0, 0.2, 1.0])     # index and ring unseen
+    gains = track._predict_gains()
+    names = track.model.dof_names
+    for i, name in enumerate(names):
+        hidden = name.startswith(("index_", "ring_"))
+        assert gains[i] == (0.0 if hidden else 0.7), name

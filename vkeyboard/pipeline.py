@@ -130,7 +130,9 @@ class Pipeline:
             touch = self.keyplane.touches(tips)
             heights = touch.height
             observed = np.stack([s.finger_observed for s in states])
-            events = self.detector.update(frame.timestamp, touch.height, touch.key_index, conf, observed=observed)
+            refit = np.stack([s.finger_refit for s in states])
+            events = self.detector.update(frame.timestamp, touch.height, touch.key_index, conf, observed=observed,
+                                          refit=refit)
         tracking = "lost" if lost else ("ok" if np.any(conf >= self.press_cfg.min_confidence) else "none")
         return PipelineOutput(events=events, tracking=tracking, confidence=conf, fingertips=tips,
                               heights=heights, ms=1000.0 * (time.perf_counter() - t0),

@@ -306,7 +306,8 @@ class PressDetector:
 
     # -- the frame update ----------------------------------------------------------------------
 
-    def update(self, t: float, heights, key_index, confidence, velocities=None, observed=None) -> list[KeyEvent]:
+    def update(self, t: float, heights, key_index, confidence, velocities=None, observed=None,
+               refit=None) -> list[KeyEvent]:
         """Advance by one frame; returns the key events it causes (in emission order).
 
         t: seconds, the frame clock; must increase from call to call.
@@ -317,6 +318,10 @@ class PressDetector:
             NaN entries (or None): the speed comes from the heights themselves.
         observed: optional (2, 5) float 0..1, how well the camera sees each fingertip (None: all
             seen); below min_observed a touch-down waits a frame for confirmation.
+        refit: optional (2, 5) bool, fingers whose fit the tracker restarted this frame (None:
+            none). An unseen one's change of height since the last frame is the fit's, not a
+            motion: it is read like a glitch (no strike from it, and it teaches no contact
+            floor). A seen one's new height is measured, and counts as usual.
         """
         heights, key_index, confidence, velocities = self._check_inputs(t, heights, key_index,
                                                                         confidence, velocities)
@@ -327,10 +332,17 @@ class PressDetector:
             if observed.shape != (N_HANDS, N_FINGERS):
                 raise ValueError(f"observed must have shape (2, 5) or be None, got {observed.shape}")
             seen = ~(observed < self.cfg.min_observed)      # NaN counts as seen
+        if refit is None:
+            refit = np.zeros((N_HANDS, N_FINGERS), bool)
+        else:
+            refit = np.asarray(refit, dtype=bool)
+            if refit.shape != (N_HANDS, N_FINGERS):
+                raise ValueError(f"refit must have shape (2, 5) or be None, got {refit.shape}")
+            refit = refit & ~seen
         t = float(t)
         self._last_t = t
         cfg = self.cfg
-        heights = self._relative_to_floor(t, heights)
+        heights = self._relative_to_floor(t, heights, refit)
         ups: list[tuple[str, int, int]] = []
         downs: list[tuple[str, int, int, float, float]] = []   # code, hand, finger, crossing time, touch frame
 
@@ -344,7 +356,7 @@ class PressDetector:
         for hand in range(N_HANDS):
             fingers = self._fingers[hand]
             # 2. Read each finger's sample: lost, glitch or tracked (updating its history).
-            kinds = [self._observe(fingers[f], t, heights[hand, f], velocities[hand, f])
+            kinds = [self._observe(fingers[f], t, heights[hand, f], velocities[hand, f], refit[hand, f])
                      for f in range(N_FINGERS)]
             contact = [kinds[f] == _TRACKED and heights[hand, f] < cfg.down_height_m for f in range(N_FINGERS)]
             lifted = [kinds[f] == _TRACKED and heights[hand, f] > cfg.up_height_m for f in range(N_FINGERS)]
@@ -485,8 +497,9 @@ class PressDetector:
 
     # -- the pieces ----------------------------------------------------------------------------
 
-    def _relative_to_floor(self, t: float, heights: np.ndarray) -> np.ndarray:
-        """heights (2, 5) metres relative to each finger's contact floor; learns the floors.
+    def _relative_to_floor(self, t: float, heights: np.ndarray, refit: np.ndarray) -> np.ndarray:
+        """heights (2, 5) metres relative to each finger's contact floor; learns the floors
+        (refit: (2, 5) bool, fingers whose fall, if any, was the fit's restart, not a strike).
 
         The shift in force is the one learnt up to the previous frame, so that a frame's own
         height never moves the threshold it is compared with.
@@ -498,8 +511,9 @@ class PressDetector:
             for f, finger in enumerate(self._fingers[hand]):
                 h = float(heights[hand, f])
                 out[hand, f] = h - finger.floor_shift
-                if not math.isfinite(h):
+                if not math.isfinite(h) or refit[hand, f]:
                     finger.raw.clear()
+                if not math.isfinite(h):
                     continue
                 finger.raw.append((t, h))
                 if len(finger.raw) < 4:
@@ -549,13 +563,14 @@ class PressDetector:
                 raise ValueError(f"velocities must have shape (2, 5) or be None, got {velocities.shape}")
         return heights, key_index, confidence, velocities
 
-    def _observe(self, finger: _Finger, t: float, h: float, v: float) -> str:
-        """Classify one sample (lost, glitch, tracked) and keep the finger's recent heights."""
+    def _observe(self, finger: _Finger, t: float, h: float, v: float, refit: bool = False) -> str:
+        """Classify one sample (lost, glitch, tracked) and keep the finger's recent heights.
+        refit: the tracker restarted this finger's fit this frame (its jump is a glitch)."""
         cfg = self.cfg
         if not math.isfinite(h):
             return _LOST
         recent = math.isfinite(finger.last_h) and t - finger.last_t <= cfg.velocity_window_s + _TIME_EPS_S
-        if recent and abs(h - finger.last_h) > cfg.max_height_jump_m:
+        if refit or (recent and abs(h - finger.last_h) > cfg.max_height_jump_m):
             # A glitch: no state change, and no strike from a descent that did not happen. The
             # sample becomes the reference, so a real jump (tracking recovered) is accepted a
             # frame later.
