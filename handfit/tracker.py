@@ -68,6 +68,12 @@ class TrackerConfig:
     retry_every: int = 5               # every so many frames one finger is refitted from neutral
     retry_iterations: int = 4
     retry_gain_m: float = 0.0001       # keep the refit if the symmetric error drops this much
+    # After initialisation the palm is also tried turned by these angles (radians) in its own
+    # plane, each refitted init_turn_iterations steps, and the best kept by the symmetric error:
+    # a large hand's principal axis lies several degrees off its middle finger, and fitted from
+    # there the palm settles turned, its fingers bent sideways to make up for it.
+    init_palm_turns: tuple[float, ...] = (-0.14, 0.14)
+    init_turn_iterations: int = 12
     # Fit the right hand in a worker process while this one fits the left (a second core);
     # 1 = both hands here. The worker (a plain python process) starts when two hands are first seen.
     workers: int = 2 if (os.cpu_count() or 1) >= 2 else 1
@@ -311,6 +317,31 @@ class HandTrack:
         d2, _ = cKDTree(V[vis]).query(data.points[sample])
         return float(np.mean(d1) + np.mean(d2))
 
+    def _turned_palms(self, data: HandData, r, K: np.ndarray):
+        """Of the fit r and its palm turned in-plane by each of cfg.init_palm_turns (about the
+        palm's normal through the points' centroid) and refitted, the best by the symmetric
+        error (an LM FitResult)."""
+        if not self.cfg.init_palm_turns:
+            return r
+        m = self.model
+        centroid = data.points.mean(axis=0)
+        seed = int(self.rng.integers(1 << 30))
+        best, best_score = r, self.chamfer(r.q, r.scale, data, K, seed=seed)
+        palm2cam = m.palm_transform(r.q)
+        for angle in self.cfg.init_palm_turns:
+            # 1. turn the palm frame about its own z axis (its normal), around the centroid.
+            turn = _rotation_about(palm2cam[:3, 2], angle)
+            T = np.eye(4)
+            T[:3, :3] = turn @ palm2cam[:3, :3]
+            T[:3, 3] = turn @ (palm2cam[:3, 3] - centroid) + centroid
+            # 2. refit from there, the scale free as in the refinement.
+            rt = self.lm.solve(data, m.with_palm_transform(r.q, T), K, self.rng, scale=r.scale,
+                               estimate_scale=True, iterations=self.cfg.init_turn_iterations)
+            score = self.chamfer(rt.q, rt.scale, data, K, seed=seed)
+            if score < best_score:
+                best, best_score = rt, score
+        return best
+
     def initialise(self, data: HandData, K: np.ndarray):
         """Fit every hypothesis briefly, keep the best by the symmetric error, refine it."""
         best, best_score = None, np.inf
@@ -326,13 +357,22 @@ class HandTrack:
             return self._fit(data, best.q, K, None)
         r = self.lm.solve(data, best.q, K, self.rng, scale=self.scale, estimate_scale=True,
                           iterations=self.cfg.init_refine_iterations)
-        self.scale = r.scale
-        self._residual = r.residual_m
-        self._observed = r.finger_observed
-        q = r.q
+        turned = self._turned_palms(data, r, K)
+        self.scale = turned.scale
+        self._residual = turned.residual_m
+        self._observed = turned.finger_observed
+        q = turned.q
         for _ in range(5):                   # every finger once from its neutral posture
             q = self.retry_finger(data, q, K)
-        return q, best.iterations * len(hyps) + r.iterations + 5 * self.cfg.retry_iterations
+        return q, (best.iterations * len(hyps) + r.iterations + len(self.cfg.init_palm_turns) * self.cfg.init_turn_iterations
+                   + 5 * self.cfg.retry_iterations)
+
+
+def _rotation_about(axis: np.ndarray, angle: float) -> np.ndarray:
+    """(3, 3) rotation by angle (radians) about the unit vector axis (Rodrigues)."""
+    k = np.asarray(axis, dtype=float) / np.linalg.norm(axis)
+    Kx = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+    return np.eye(3) + np.sin(angle) * Kx + (1.0 - np.cos(angle)) * (Kx @ Kx)
 
 
 class Tracker:

@@ -89,3 +89,33 @@ def test_a_hidden_fingers_motion_is_not_carried_into_the_next_frame():
     for i, name in enumerate(names):
         hidden = name.startswith(("index_", "ring_"))
         assert gains[i] == (0.0 if hidden else 0.7), name
+
+
+def test_initialisation_tries_the_palm_turned_in_its_plane():
+    """A fit that settled with the palm turned 8 degrees in its own plane (its fingers bent
+    sideways to make up for it) is replaced by the turned refit that explains the data better."""
+    from handfit.lm import FitResult
+    from handfit.tracker import _rotation_about
+
+    track = Tracker(TrackerConfig(workers=1), seed=0).tracks["right"]
+    m = track.model
+    truth = placed(m, 0.0)
+    data, K = _rendered(m, truth)
+    palm2cam = m.palm_transform(truth)
+    centroid = data.points.mean(axis=0)
+    turn = _rotation_about(palm2cam[:3, 2], np.deg2rad(8.0))
+    T = np.eye(4)
+    T[:3, :3] = turn @ palm2cam[:3, :3]
+    T[:3, 3] = turn @ (palm2cam[:3, 3] - centroid) + centroid
+    settled = FitResult(q=m.with_palm_transform(truth, T), scale=1.0, residual_m=0.004, iterations=0)
+
+    def palm_error_deg(q):
+        R = m.palm_transform(q)[:3, :3].T @ palm2cam[:3, :3]
+        return np.degrees(np.arccos(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0)))
+
+    best = track._turned_palms(data, settled, K)
+    assert palm_error_deg(settled.q) > 7.9
+    assert palm_error_deg(best.q) < 3.0
+    # Turned off, the settled fit is kept as it is.
+    track.cfg = TrackerConfig(workers=1, init_palm_turns=())
+    assert track._turned_palms(data, settled, K) is settled
