@@ -160,7 +160,9 @@ class PressConfig:
         After floor_samples samples (of the last floor_window) the finger's heights are read
         relative to their median minus floor_ref_m (the reading of a pad on the desk the other
         thresholds are set for), shifted by at most floor_lower_max_m down and floor_raise_max_m
-        up. floor_raise_max_m = floor_lower_max_m = 0 turns it off.
+        up (a fingertip the overhead camera cannot see is read up to ~6 mm into the desk, one
+        longer than the model a few millimetres above it). floor_raise_max_m =
+        floor_lower_max_m = 0 turns it off.
     """
 
     down_height_m: float = 0.0065
@@ -185,7 +187,7 @@ class PressConfig:
     floor_samples: int = 3
     floor_window: int = 7
     floor_ref_m: float = 0.002
-    floor_lower_max_m: float = 0.002
+    floor_lower_max_m: float = 0.006
     floor_raise_max_m: float = 0.004
 
     def __post_init__(self):
