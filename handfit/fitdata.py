@@ -47,9 +47,12 @@ class Silhouette:
         if grow_px > 0:
             mask = cv2.dilate(mask.astype(np.uint8), np.ones((3, 3), np.uint8), iterations=grow_px) > 0
         H, W = mask.shape
-        vs, us = np.nonzero(mask)
-        u0, u1 = max(int(us.min()) - margin, 0), min(int(us.max()) + margin + 1, W)
-        v0, v1 = max(int(vs.min()) - margin, 0), min(int(vs.max()) + margin + 1, H)
+        # the hand pixels' bounding box (cv2.boundingRect: np.nonzero's extremes, quicker)
+        bu, bv, bw, bh = cv2.boundingRect(np.ascontiguousarray(mask, dtype=bool).view(np.uint8))
+        if bw == 0:
+            raise ValueError("mask must contain at least one hand pixel")
+        u0, u1 = max(bu - margin, 0), min(bu + bw + margin, W)
+        v0, v1 = max(bv - margin, 0), min(bv + bh + margin, H)
         win = (~mask[v0:v1, u0:u1]).astype(np.uint8)
         dist = cv2.distanceTransform(win, cv2.DIST_L2, 3)
         gv, gu = np.gradient(dist)
@@ -181,8 +184,9 @@ class HandData:
         bad = ~np.isfinite(normals).all(axis=1)
         if np.any(bad):
             normals[bad] = -points[bad] / np.linalg.norm(points[bad], axis=1, keepdims=True)
-        return cls(points=np.asarray(points, float), normals=normals, tree=cKDTree(points), silhouette=silhouette,
-                   background=background, boundary=boundary, image_size=depth.shape)
+        # (sliding-midpoint splits: quicker to build and, on a hand's points, to query too)
+        return cls(points=np.asarray(points, float), normals=normals, tree=cKDTree(points, balanced_tree=False),
+                   silhouette=silhouette, background=background, boundary=boundary, image_size=depth.shape)
 
 
 def depth_normals(pixels: np.ndarray, depth: np.ndarray, K: np.ndarray, step: int = 2) -> np.ndarray:

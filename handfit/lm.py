@@ -228,7 +228,8 @@ class LMSolver:
                 ok1 &= ~data.boundary[j1]
             # 3. data -> model.
             ds = rng.choice(len(data.points), min(c.data_samples, len(data.points)), replace=False)
-            d2, k2 = cKDTree(Vv).query(data.points.take(ds, axis=0))
+            # (a tree built for one query: the unbalanced build is quicker, the neighbours the same)
+            d2, k2 = cKDTree(Vv, balanced_tree=False, compact_nodes=False).query(data.points.take(ds, axis=0))
             ok2 = d2 < c.max_pair_m
             if c.normal_agreement > -1.0:
                 ok2 &= np.einsum("ij,ij->i", Nv.take(k2, axis=0), data.normals.take(ds, axis=0)) > c.normal_agreement

@@ -18,6 +18,7 @@ and returns one HandState per hand slot (left, right):
 from __future__ import annotations
 
 import logging
+import mmap
 import os
 import socket
 import subprocess
@@ -221,7 +222,7 @@ class HandTrack:
             return 0.0
         d1, _ = data.tree.query(V[vis])
         sample = self.rng.choice(len(data.points), min(600, len(data.points)), replace=False)
-        d2, _ = cKDTree(V[vis]).query(data.points[sample])
+        d2, _ = cKDTree(V[vis], balanced_tree=False, compact_nodes=False).query(data.points[sample])
         return self._confidence_from(np.mean(d1 < self.cfg.inlier_m), np.mean(d2 < self.cfg.inlier_m))
 
     # -- initialisation from the point cloud ------------------------------------------------------
@@ -282,7 +283,7 @@ class HandTrack:
         d1, _ = data.tree.query(V[vis])
         rng = self.rng if seed is None else np.random.default_rng(seed)
         sample = rng.choice(len(data.points), min(800, len(data.points)), replace=False)
-        d2, _ = cKDTree(V[vis]).query(data.points[sample])
+        d2, _ = cKDTree(V[vis], balanced_tree=False, compact_nodes=False).query(data.points[sample])
         return float(np.mean(d1) + np.mean(d2))
 
     def initialise(self, data: HandData, K: np.ndarray):
@@ -364,17 +365,25 @@ class Tracker:
             skins.append(scaled(t.model.vertices(t.q), t.q, t.scale))
         # Only points within reach of both skins (their boxes, grown by 2 cm) are in question.
         margin = 0.02
-        inside = [np.all((P >= V.min(0) - margin) & (P <= V.max(0) + margin), axis=1) for V in skins]
+        x, y, z = P.T
+        inside = []
+        for V in skins:
+            lo, hi = V.min(axis=0) - margin, V.max(axis=0) + margin
+            # (per coordinate: the same test as np.all((P >= lo) & (P <= hi), axis=1), quicker)
+            inside.append((x >= lo[0]) & (x <= hi[0]) & (y >= lo[1]) & (y <= hi[1]) & (z >= lo[2]) & (z <= hi[2]))
         to_right[inside[1] & ~inside[0]] = True
         to_right[inside[0] & ~inside[1]] = False
         both = np.flatnonzero(inside[0] & inside[1])
         if len(both):
-            d = [cKDTree(V).query(P[both])[0] for V in skins]
-            to_right[both] = d[1] < d[0]
+            # One tree of both skins: whose vertex is nearest decides (an exact tie between the
+            # two skins, which floating point hardly ever produces, may go either way).
+            _, nearest = cKDTree(np.concatenate(skins)).query(P.take(both, axis=0))
+            to_right[both] = nearest >= len(skins[0])
         keep = np.ones(len(P), bool)
         keep[n_left + n_right:] = inside[0][n_left + n_right:] | inside[1][n_left + n_right:]
         left, right = keep & ~to_right, keep & to_right
-        return {"left": (P[left], U[left]), "right": (P[right], U[right])}
+        # (np.compress: the same rows as boolean indexing, quicker)
+        return {h: (P.compress(sel, axis=0), U.compress(sel, axis=0)) for h, sel in (("left", left), ("right", right))}
 
     def update(self, observation, background: np.ndarray | None = None,
                background_threshold_m: float | None = None) -> list[HandState]:
@@ -393,8 +402,6 @@ class Tracker:
                 self._bg = Background(np.asarray(background, np.float32), background_threshold_m)
             bg = self._bg
         per_label = {h: None for h in HANDS}
-        fg = observation.depth_filtered > 0
-        sil = Silhouette.from_mask(fg) if fg.any() else None
         hands = {h.label: (h.points, h.pixels) for h in observation.hands if h.label in per_label}
         if len(hands) == 2 and all(self.tracks[h].q is not None for h in HANDS):
             hands = self._assign_by_model(hands, (observation.loose_points, observation.loose_pixels))
@@ -402,7 +409,7 @@ class Tracker:
         remote = self._remote
         if remote is None and self.cfg.workers >= 2 and len(hands) == 2:
             remote = self._remote = _RemoteTrack(self.tracks["right"], self.cfg, self._lm_cfg, self._pmf_cfg,
-                                                 [self._seed, 1])
+                                                 [self._seed, 1], observation.depth_filtered.shape)
         if remote is not None:
             # The right hand goes to the worker first, the left is fitted here meanwhile.
             try:
@@ -410,6 +417,9 @@ class Tracker:
                               background_threshold_m)
             except (OSError, EOFError, ValueError) as exc:
                 remote = self._drop_worker(exc)
+        # (after the worker has its frame: it builds its own silhouette meanwhile)
+        fg = observation.depth_filtered > 0
+        sil = Silhouette.from_mask(fg) if fg.any() else None
         for label, (points, pixels) in hands.items():
             if remote is not None and label == "right":
                 continue
@@ -444,16 +454,73 @@ class Tracker:
         return None
 
 
-def _worker_main(fd: int) -> None:
-    """Entry point of the worker process: on the socket it was given, the track's set-up, then work."""
+def _worker_main(fd: int, shared_fd: int = -1, shared_bytes: int = 0) -> None:
+    """Entry point of the worker process: on the socket it was given, the track's set-up, then
+    work; shared_fd: the frame buffer's memory file (-1: none, every frame comes by the socket)."""
     conn = Connection(fd)
     label, side, shape, cfg, lm_cfg, pmf_cfg, seed, state = conn.recv()
-    _track_worker(conn, label, side, shape, cfg, lm_cfg, pmf_cfg, seed, state)
+    shared = _SharedFrame(shared_bytes, fd=shared_fd) if shared_fd >= 0 else None
+    _track_worker(conn, label, side, shape, cfg, lm_cfg, pmf_cfg, seed, state, shared)
+
+
+class _SharedFrame:
+    """A buffer of memory both processes map (a Linux memory file): the frame's arrays cross to
+    the worker without being pickled and sent. Pickling a frame costs little, but a message
+    larger than the socket's buffer blocks the sender until the worker has been scheduled to
+    read it: milliseconds on a busy machine.
+
+    Protocol: the tracker writes the arrays of frame t, then sends their layout; it writes frame
+    t + 1 only after the worker's result of frame t, and the worker reads them only in between.
+    """
+
+    ALIGN = 64
+
+    def __init__(self, nbytes: int, fd: int | None = None):
+        self.nbytes = int(nbytes)
+        self.owner = fd is None
+        self.fd = os.memfd_create("handfit-frame", 0) if fd is None else fd   # (not inherited by default)
+        if self.owner:
+            os.ftruncate(self.fd, self.nbytes)       # pages are allocated when first written
+        self.buf = mmap.mmap(self.fd, self.nbytes)
+
+    @classmethod
+    def create(cls, nbytes: int) -> "_SharedFrame | None":
+        """A new buffer, or None where there are no memory files (not Linux)."""
+        try:
+            return cls(nbytes)
+        except (AttributeError, OSError):
+            return None
+
+    def write(self, arrays: list[np.ndarray]) -> list | None:
+        """Copy the arrays in; returns their layout [(offset, shape, dtype str)], or None when
+        they do not fit (the caller sends them by the socket instead)."""
+        layout, offset = [], 0
+        for a in arrays:
+            offset = -(-offset // self.ALIGN) * self.ALIGN
+            if offset + a.nbytes > self.nbytes:
+                return None
+            layout.append((offset, a.shape, a.dtype.str))
+            offset += a.nbytes
+        for a, (off, shape, dtype) in zip(arrays, layout):
+            np.ndarray(shape, dtype, buffer=self.buf, offset=off)[...] = a
+        return layout
+
+    def read(self, layout: list) -> list[np.ndarray]:
+        """Views of the arrays written with `write` (valid until the next frame is written)."""
+        return [np.ndarray(shape, dtype, buffer=self.buf, offset=off) for off, shape, dtype in layout]
+
+    def close(self) -> None:
+        try:
+            self.buf.close()
+        except BufferError:        # a view still alive: the mapping goes with the process
+            pass
+        os.close(self.fd)
 
 
 def _track_worker(conn, label: str, side: str, shape: dict, cfg: TrackerConfig, lm_cfg, pmf_cfg, seed,
-                  state: dict) -> None:
-    """The worker's loop: one HandTrack, driven over the connection."""
+                  state: dict, shared: _SharedFrame | None = None) -> None:
+    """The worker's loop: one HandTrack, driven over the connection (and the shared frame
+    buffer, when there is one)."""
     from .anatomy import HandShape
 
     track = HandTrack(label, HandModel.load(side, HandShape(**shape)), cfg, lm_cfg, pmf_cfg,
@@ -473,6 +540,11 @@ def _track_worker(conn, label: str, side: str, shape: dict, cfg: TrackerConfig, 
             conn.send(None)
             continue
         hand, depth, K, background, threshold, key = payload
+        if cmd == "update_shared":          # the arrays are in the shared buffer
+            arrays = shared.read(depth)
+            depth = arrays[0]
+            # (copies: the points outlive this frame's buffer in the solver's data)
+            hand = (arrays[1].copy(), arrays[2].copy()) if hand else None
         if key is None:
             bg_key, bg = None, None
         elif key != bg_key:
@@ -495,16 +567,26 @@ class _RemoteTrack:
     split touching hands by the fitted skins.
     """
 
-    def __init__(self, local: HandTrack, cfg: TrackerConfig, lm_cfg, pmf_cfg, seed):
+    def __init__(self, local: HandTrack, cfg: TrackerConfig, lm_cfg, pmf_cfg, seed,
+                 image_shape: tuple[int, int] = (480, 640)):
         # A plain `python -c` child that imports handfit only: multiprocessing's spawn would
         # re-import the caller's main module (running a user's script a second time), and fork
         # is unsafe in the daemon, which has threads.
         self.local = local
         parent, child = socket.socketpair()
-        code = "import sys; from handfit.tracker import _worker_main; _worker_main(int(sys.argv[1]))"
+        # The frame buffer holds a depth image and a hand's points and pixels (at most one per
+        # pixel); its pages are only allocated as they are written.
+        h, w = image_shape
+        self.shared = _SharedFrame.create(h * w * (4 + 24 + 16) + 4 * _SharedFrame.ALIGN)
+        code = ("import sys; from handfit.tracker import _worker_main; "
+                "_worker_main(*(int(a) for a in sys.argv[1:]))")
         env = dict(os.environ, OPENBLAS_NUM_THREADS=os.environ.get("OPENBLAS_NUM_THREADS", "1"))
-        self.proc = subprocess.Popen([sys.executable, "-c", code, str(child.fileno())], env=env,
-                                     stdin=subprocess.DEVNULL, pass_fds=[child.fileno()])
+        args, fds = [str(child.fileno())], [child.fileno()]
+        if self.shared is not None:
+            args += [str(self.shared.fd), str(self.shared.nbytes)]
+            fds.append(self.shared.fd)
+        self.proc = subprocess.Popen([sys.executable, "-c", code, *args], env=env,
+                                     stdin=subprocess.DEVNULL, pass_fds=fds)
         child.close()
         self.conn = Connection(parent.detach())
         state = {k: getattr(local, k) for k in ("q", "q_prev", "scale", "scale_frozen", "frames", "low", "_retry_turn")}
@@ -516,7 +598,13 @@ class _RemoteTrack:
         key = (id(background), threshold) if background is not None else None
         payload_bg = background if key is not None and key != self._bg_sent else None
         self._bg_sent = key
-        self.conn.send(("update", (hand, depth, K, payload_bg, threshold, key)))
+        layout = None
+        if self.shared is not None:
+            layout = self.shared.write([depth] + ([] if hand is None else [hand[0], hand[1]]))
+        if layout is not None:
+            self.conn.send(("update_shared", (hand is not None, layout, K, payload_bg, threshold, key)))
+        else:
+            self.conn.send(("update", (hand, depth, K, payload_bg, threshold, key)))
 
     def result(self) -> HandState:
         status, st, qs = self.conn.recv()
@@ -539,3 +627,6 @@ class _RemoteTrack:
             self.proc.wait(timeout=2.0)
         except subprocess.TimeoutExpired:
             self.proc.kill()
+        if self.shared is not None:
+            self.shared.close()
+            self.shared = None
