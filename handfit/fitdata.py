@@ -200,10 +200,13 @@ def depth_normals(pixels: np.ndarray, depth: np.ndarray, K: np.ndarray, step: in
     v = pixels[:, 1].astype(np.int64)
     fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
 
+    flat = depth.ravel()
+
     def back(uu, vv):
-        uu = np.clip(uu, 0, W - 1)
-        vv = np.clip(vv, 0, H - 1)
-        z = depth[vv, uu].astype(np.float64)
+        # (np.minimum / np.maximum and one flat np.take: np.clip and depth[vv, uu], quicker)
+        uu = np.minimum(np.maximum(uu, 0), W - 1)
+        vv = np.minimum(np.maximum(vv, 0), H - 1)
+        z = flat.take(vv * W + uu).astype(np.float64)
         return np.stack([(uu - cx) * z / fx, (vv - cy) * z / fy, z], axis=1), z
 
     c, zc = back(u, v)

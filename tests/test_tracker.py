@@ -40,3 +40,51 @@ def test_a_loose_thumb_goes_to_the_hand_whose_thumb_is_there_and_strays_are_drop
     # The hands' own measurements stay where they were.
     assert len(out["left"][0]) == len(hands["left"][0]) + 30
     assert len(out["right"][0]) == len(hands["right"][0]) + 30
+
+
+def test_the_frame_buffer_shared_with_the_worker_returns_what_was_written_or_refuses():
+    from handfit.tracker import _SharedFrame
+
+    shared = _SharedFrame.create(64 * 48 * 4 + 200 * 40 + 256)
+    if shared is None:                       # no memory files here: frames go by the socket
+        return
+    rng = np.random.default_rng(0)
+    depth = rng.random((48, 64)).astype(np.float32)
+    points, pixels = rng.random((200, 3)), rng.integers(0, 64, (200, 2))
+    try:
+        layout = shared.write([depth, points, pixels])
+        back = shared.read(layout)
+        for a, b in zip((depth, points, pixels), back):
+            assert b.dtype == a.dtype and np.array_equal(a, b)
+        # more than fits: refused (the caller pickles the frame instead), nothing half-written
+        assert shared.write([depth, rng.random((400, 3))]) is None
+        assert np.array_equal(shared.read(layout)[0], depth)
+        del back
+    finally:
+        shared.close()
+
+
+def test_without_a_shared_frame_buffer_the_worker_gets_its_frames_by_the_socket(monkeypatch):
+    """Where memory files are missing (or a frame does not fit), frames are pickled as before:
+    the same fit as fitting both hands here."""
+    from handfit import tracker as tracker_module
+    from handfit.preprocess import Preprocessor
+    from vkeyboard.simulate import VirtualTypist
+
+    monkeypatch.setattr(tracker_module._SharedFrame, "create", classmethod(lambda cls, nbytes: None))
+    typist = VirtualTypist(text="fj", seed=1, camera="front")
+    bg = typist.background_raw.astype(np.float32) * np.float32(typist.settings.depth_unit_m)
+    frames = [typist.depth_m(0)]          # (the first frame: both hands initialise)
+    tips = {}
+    for workers in (1, 2):
+        pre = Preprocessor()
+        tracker = Tracker(TrackerConfig(workers=workers))
+        try:
+            for depth in frames:
+                states = tracker.update(pre.process(depth, typist.K, bg), bg)
+            assert (tracker._remote is not None) == (workers == 2)
+            assert workers == 1 or tracker._remote.shared is None
+        finally:
+            tracker.close()
+        tips[workers] = np.stack([s.fingertips for s in states])
+    np.testing.assert_array_equal(tips[1], tips[2])
