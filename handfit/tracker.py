@@ -449,6 +449,8 @@ class Tracker:
                 self._remote.proc.wait(timeout=2.0)
             except Exception:
                 pass
+            if self._remote.shared is not None:
+                self._remote.shared.close()
         self._remote = None
         self.cfg = replace(self.cfg, workers=1)
         return None
@@ -478,7 +480,8 @@ class _SharedFrame:
     def __init__(self, nbytes: int, fd: int | None = None):
         self.nbytes = int(nbytes)
         self.owner = fd is None
-        self.fd = os.memfd_create("handfit-frame", 0) if fd is None else fd   # (not inherited by default)
+        # (close-on-exec: only the worker, given it by pass_fds, inherits it)
+        self.fd = os.memfd_create("handfit-frame") if fd is None else fd
         if self.owner:
             os.ftruncate(self.fd, self.nbytes)       # pages are allocated when first written
         self.buf = mmap.mmap(self.fd, self.nbytes)
