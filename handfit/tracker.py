@@ -70,10 +70,14 @@ class TrackerConfig:
     retry_iterations: int = 4
     retry_gain_m: float = 0.0001       # keep the refit if the symmetric error drops this much
     # After initialisation the palm is also tried turned by these angles (radians) in its own
-    # plane, each refitted init_turn_iterations steps, and the best kept by the symmetric error:
+    # plane and shifted by these distances (metres at scale 1) across it, every combination,
+    # each refitted init_turn_iterations steps, and the best kept by the symmetric error:
     # a large hand's principal axis lies several degrees off its middle finger, and fitted from
-    # there the palm settles turned, its fingers bent sideways to make up for it.
+    # there the palm settles turned, its fingers bent sideways to make up for it; or it settles
+    # a finger's width aside, each model finger on its neighbour's data, which no small step
+    # undoes (the symmetric error is 2 mm higher there, but every way out of it climbs first).
     init_palm_turns: tuple[float, ...] = (-0.14, 0.14)
+    init_palm_shifts: tuple[float, ...] = (-0.012, 0.012)
     init_turn_iterations: int = 12
     # Fit the right hand in a worker process while this one fits the left (a second core);
     # 1 = both hands here. The worker (a plain python process) starts when two hands are first seen.
@@ -319,29 +323,38 @@ class HandTrack:
         return float(np.mean(d1) + np.mean(d2))
 
     def _turned_palms(self, data: HandData, r, K: np.ndarray):
-        """Of the fit r and its palm turned in-plane by each of cfg.init_palm_turns (about the
-        palm's normal through the points' centroid) and refitted, the best by the symmetric
-        error (an LM FitResult)."""
-        if not self.cfg.init_palm_turns:
-            return r
+        """Of the fit r and its palm moved in its own plane by every combination of a turn in
+        (0, *cfg.init_palm_turns) (about the palm's normal through the points' centroid) and a
+        shift in (0, *cfg.init_palm_shifts) (along the palm's x axis, across the fingers), each
+        refitted, the best by the symmetric error (an LM FitResult)."""
+        turns = (0.0, *self.cfg.init_palm_turns)
+        shifts = (0.0, *self.cfg.init_palm_shifts)
         m = self.model
         centroid = data.points.mean(axis=0)
         seed = int(self.rng.integers(1 << 30))
         best, best_score = r, self.chamfer(r.q, r.scale, data, K, seed=seed)
         palm2cam = m.palm_transform(r.q)
-        for angle in self.cfg.init_palm_turns:
-            # 1. turn the palm frame about its own z axis (its normal), around the centroid.
-            turn = _rotation_about(palm2cam[:3, 2], angle)
-            T = np.eye(4)
-            T[:3, :3] = turn @ palm2cam[:3, :3]
-            T[:3, 3] = turn @ (palm2cam[:3, 3] - centroid) + centroid
-            # 2. refit from there, the scale free as in the refinement.
-            rt = self.lm.solve(data, m.with_palm_transform(r.q, T), K, self.rng, scale=r.scale,
-                               estimate_scale=True, iterations=self.cfg.init_turn_iterations)
-            score = self.chamfer(rt.q, rt.scale, data, K, seed=seed)
-            if score < best_score:
-                best, best_score = rt, score
+        for angle in turns:
+            for shift in shifts:
+                if angle == 0.0 and shift == 0.0:
+                    continue                       # (the fit itself)
+                # 1. turn the palm frame about its own z axis (its normal), around the centroid,
+                #    then move it along its own x axis (the turned one).
+                turn = _rotation_about(palm2cam[:3, 2], angle)
+                T = np.eye(4)
+                T[:3, :3] = turn @ palm2cam[:3, :3]
+                T[:3, 3] = turn @ (palm2cam[:3, 3] - centroid) + centroid + T[:3, 0] * shift * r.scale
+                # 2. refit from there, the scale free as in the refinement.
+                rt = self.lm.solve(data, m.with_palm_transform(r.q, T), K, self.rng, scale=r.scale,
+                                   estimate_scale=True, iterations=self.cfg.init_turn_iterations)
+                score = self.chamfer(rt.q, rt.scale, data, K, seed=seed)
+                if score < best_score:
+                    best, best_score = rt, score
         return best
+
+    def _palm_alternatives(self) -> int:
+        """How many moved palms _turned_palms refits."""
+        return (1 + len(self.cfg.init_palm_turns)) * (1 + len(self.cfg.init_palm_shifts)) - 1
 
     def initialise(self, data: HandData, K: np.ndarray):
         """Fit every hypothesis briefly, keep the best by the symmetric error, refine it."""
@@ -365,7 +378,7 @@ class HandTrack:
         q = turned.q
         for _ in range(5):                   # every finger once from its neutral posture
             q = self.retry_finger(data, q, K)
-        return q, (best.iterations * len(hyps) + r.iterations + len(self.cfg.init_palm_turns) * self.cfg.init_turn_iterations
+        return q, (best.iterations * len(hyps) + r.iterations + self._palm_alternatives() * self.cfg.init_turn_iterations
                    + 5 * self.cfg.retry_iterations)
 
 

@@ -117,7 +117,7 @@ def test_initialisation_tries_the_palm_turned_in_its_plane():
     assert palm_error_deg(settled.q) > 7.9
     assert palm_error_deg(best.q) < 3.0
     # Turned off, the settled fit is kept as it is.
-    track.cfg = TrackerConfig(workers=1, init_palm_turns=())
+    track.cfg = TrackerConfig(workers=1, init_palm_turns=(), init_palm_shifts=())
     assert track._turned_palms(data, settled, K) is settled
 
 
