@@ -403,12 +403,27 @@ def biased_finger_learns_its_floor():
                        (47, "KEY_J", "down"), (49, "KEY_J", "up")], config={})
 
 
+def hand_floor_borrowed():
+    s = Scene(60)
+    # The fitter reads every finger of the right hand 9 mm above the desk when on it (a hand
+    # larger than the model). The middle finger strikes twice and the ring once: three samples
+    # of the hand's floor. The index's first strike then types; the thumb keeps its own floor.
+    strike = [15.0, 24.0, 16.0, 9.0, 9.5, 9.0, 15.0]
+    s.move(RIGHT, MIDDLE, 3, strike).move(RIGHT, MIDDLE, 13, strike).move(RIGHT, RING, 23, strike)
+    s.move(RIGHT, INDEX, 33, strike).move(RIGHT, THUMB, 43, strike)
+    return s.document("hand_floor_borrowed", "A hand that reads 9 mm on the desk: after three strikes "
+                      "of its fingers (the third types as it lifts) the index's first strike types a "
+                      "frame after touch-down; the thumb, whose floor is its own, types nothing yet.",
+                      [(29, "KEY_L", "down"), (30, "KEY_L", "up"), (37, "KEY_J", "down"), (39, "KEY_J", "up")],
+                      config={})
+
+
 SCENARIOS = [single_touch, hold, double_tap, bounce, resting_hand_together, resting_hand_slow,
              rest_after_press, hand_down_staggered, typing_neighbours_near, settle_vs_gentle_strike, typist_like,
              hover, shift_held, shift_same_frame, low_confidence, confidence_drop,
              hysteresis, glitch, tracking_lost, no_key, two_thumbs_space, unseen_thumb,
              struck_order_kept, neighbour_dragged_down, aim_slides_onto_its_key, aim_quick_tap,
-             biased_finger_learns_its_floor]
+             biased_finger_learns_its_floor, hand_floor_borrowed]
 
 
 # -- golden files ----------------------------------------------------------------------------------

@@ -61,7 +61,10 @@ One small state machine per finger (hand 0 = left, 1 = right; fingers 0..4 = thu
   with a strike's shape (fast, then still) is a sample, and once it has a few, the finger's
   heights are read relative to their median, within a few millimetres (`floor_*`). A finger
   that reads 9 mm on the desk types after its first strikes; one that reads 0 needs a deeper
-  touch than a neighbour dragged to 4 mm. The pipeline forgets a hand's floors when its track
+  touch than a neighbour dragged to 4 mm. Until a finger has samples enough of its own, it
+  borrows its hand's: most of the bias is the hand's (a hand larger than the model reads every
+  fingertip high), and a finger's first strikes should not be lost to it. The thumb, shaped
+  and biased differently, keeps to its own. The pipeline forgets a hand's floors when its track
   restarts.
 - Order: while a touch-down waits (AIM, CONFIRM, PENDING), the events of later frames wait behind it
   and go out after it, so that keys leave in the order they were struck.
@@ -162,7 +165,9 @@ class PressConfig:
         thresholds are set for), shifted by at most floor_lower_max_m down and floor_raise_max_m
         up (a fingertip the overhead camera cannot see is read up to ~6 mm into the desk, one
         longer than the model a few millimetres above it). floor_raise_max_m =
-        floor_lower_max_m = 0 turns it off.
+        floor_lower_max_m = 0 turns it off. floor_borrow: an index..little finger with fewer
+        than floor_samples samples uses the samples of its hand's four fingers (the last
+        floor_window of them) once they are floor_samples or more.
     """
 
     down_height_m: float = 0.0065
@@ -189,6 +194,7 @@ class PressConfig:
     floor_ref_m: float = 0.002
     floor_lower_max_m: float = 0.006
     floor_raise_max_m: float = 0.004
+    floor_borrow: bool = True
 
     def __post_init__(self):
         for f in fields(self):
@@ -196,6 +202,10 @@ class PressConfig:
             if f.name == "rest_fingers":
                 if isinstance(value, bool) or not isinstance(value, int) or not 2 <= value <= N_FINGERS:
                     raise ValueError(f"rest_fingers must be an integer from 2 to {N_FINGERS}, got {value!r}")
+                continue
+            if f.name == "floor_borrow":
+                if not isinstance(value, bool):
+                    raise ValueError(f"floor_borrow must be true or false, got {value!r}")
                 continue
             if f.name in ("floor_samples", "floor_window"):
                 if isinstance(value, bool) or not isinstance(value, int) or value < 1:
@@ -291,6 +301,8 @@ class PressDetector:
     def reset(self) -> None:
         """Forget everything, without events (call release_all first if keys may be down)."""
         self._fingers = [[_Finger(self.cfg.floor_window) for _ in range(N_FINGERS)] for _ in range(N_HANDS)]
+        # Per hand, the floor samples of its index..little fingers (see floor_borrow).
+        self._hand_floor = [deque(maxlen=self.cfg.floor_window) for _ in range(N_HANDS)]
         self._resting = [False] * N_HANDS
         self._held: dict[str, int] = {}   # code -> number of fingers holding it
         self._last_t = -math.inf
@@ -496,6 +508,7 @@ class PressDetector:
             finger.raw.clear()
             finger.floor_samples.clear()
             finger.floor_shift = 0.0
+        self._hand_floor[hand].clear()
 
     # -- the pieces ----------------------------------------------------------------------------
 
@@ -532,12 +545,26 @@ class PressDetector:
             f = min(falls, key=falls.get)
             finger = self._fingers[hand][f]
             finger.floor_samples.append(falls[f])          # the last floor_window are kept
+            # The shift changes only in the frame after a strike's bottom: a touch-down it makes
+            # then is that strike, read a frame late.
             if len(finger.floor_samples) >= cfg.floor_samples:
-                shift = float(np.median(finger.floor_samples)) - cfg.floor_ref_m
-                # The shift changes only in the frame after a strike's bottom: a touch-down it
-                # makes then is that strike, read a frame late.
-                finger.floor_shift = min(max(shift, -cfg.floor_lower_max_m), cfg.floor_raise_max_m)
+                finger.floor_shift = self._floor_shift(finger.floor_samples)
+            if f == 0 or not cfg.floor_borrow:
+                continue
+            pool = self._hand_floor[hand]
+            pool.append(falls[f])
+            if len(pool) >= cfg.floor_samples:
+                shift = self._floor_shift(pool)
+                for other in self._fingers[hand][1:]:
+                    if len(other.floor_samples) < cfg.floor_samples:
+                        other.floor_shift = shift
         return out
+
+    def _floor_shift(self, samples) -> float:
+        """The height shift (metres) that puts the median of floor samples at floor_ref_m."""
+        cfg = self.cfg
+        shift = float(np.median(samples)) - cfg.floor_ref_m
+        return min(max(shift, -cfg.floor_lower_max_m), cfg.floor_raise_max_m)
 
     def _check_inputs(self, t, heights, key_index, confidence, velocities):
         if isinstance(t, bool) or not isinstance(t, (int, float, np.floating, np.integer)) or not math.isfinite(t):
