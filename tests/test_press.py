@@ -720,6 +720,23 @@ def test_a_hidden_fingertip_restarted_onto_the_desk_does_not_press():
     assert _as_tuples(events) == [(7, "KEY_J", True)]
 
 
+def test_a_hidden_fingertip_restarted_while_lifted_and_then_tracked_down_presses():
+    """A restart that finds a hidden finger lifted (the fit had lagged behind it) is where the
+    finger is: tracked down from there in the next frames, it strikes and types."""
+    ones = np.ones(2)
+    hidden = np.ones((2, 5))
+    hidden[RIGHT, INDEX] = 0.0
+    refit = np.zeros((2, 5), bool)
+    refit[RIGHT, INDEX] = True
+    none = np.zeros((2, 5), bool)
+    frames = [(12.0, none), (16.0, refit), (6.7, none), (-2.8, none), (-2.5, none), (12.0, none)]
+    detector = PressDetector(LAYOUT)
+    events = []
+    for k, (index_mm, restarted) in enumerate(frames):
+        events += detector.update(frame_time(k), *_with(index_mm), ones, observed=hidden, refit=restarted)
+    assert _as_tuples(events)[:1] == [(4, "KEY_J", True)]
+
+
 def test_works_with_a_key_plane_like_object():
     class KeyPlaneLike:
         layout = LAYOUT

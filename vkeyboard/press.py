@@ -604,6 +604,11 @@ class PressDetector:
             # sample becomes the reference, so a real jump (tracking recovered) is accepted a
             # frame later.
             finger.history.clear()
+            if refit:
+                # The restarted fit is where the finger is now: a strike tracked down from it in
+                # the next frames is a strike (the restart is what catches a fast finger the
+                # fit lagged behind), but the jump to it is not.
+                finger.history.append((t, h, math.nan))
             finger.last_h, finger.last_t = h, t
             return _GLITCH
         finger.history.append((t, h, v))
