@@ -737,6 +737,23 @@ def test_a_hidden_fingertip_restarted_while_lifted_and_then_tracked_down_presses
     assert _as_tuples(events)[:1] == [(4, "KEY_J", True)]
 
 
+def test_hidden_fingertips_read_near_the_desk_do_not_make_a_strike_wait_for_the_hand_to_rest():
+    """From overhead the fingertips the knuckles hide are the model's guess, and it puts them a
+    few millimetres low: hovering at 8 mm, they read 4-7 mm. Only seen fingertips near the desk
+    say that the hand is coming down to rest; a seen strike among hidden ones types."""
+    ones = np.ones(2)
+    observed = np.ones((2, 5))
+    observed[RIGHT, [MIDDLE, RING, LITTLE]] = 0.0
+    events = []
+    detector = PressDetector(LAYOUT)
+    for k, (index_mm, ring_mm) in enumerate([(20.0, 12.0), (0.5, 7.5), (0.5, 5.0), (0.5, 5.0), (15.0, 12.0)]):
+        heights, keys = _with(index_mm)
+        heights[RIGHT, [MIDDLE, LITTLE]] = 0.004
+        heights[RIGHT, RING] = ring_mm / 1000.0
+        events += detector.update(frame_time(k), heights, keys, ones, observed=observed)
+    assert [(c, d) for _, c, d in _as_tuples(events)] == [("KEY_J", True), ("KEY_J", False)]
+
+
 def test_works_with_a_key_plane_like_object():
     class KeyPlaneLike:
         layout = LAYOUT

@@ -39,8 +39,9 @@ One small state machine per finger (hand 0 = left, 1 = right; fingers 0..4 = thu
   BLOCKED, and keys it holds are released at that moment, except modifiers (a shift held while
   the other fingers settle is deliberate; a letter held under a resting hand would only
   auto-repeat). A hand lowered onto the desk lands one fingertip a frame or two before the others:
-  so a touch-down made while `rest_fingers` fingers of the hand (itself included) are below
-  `rest_near_height_m` is PENDING. It becomes a press as soon as the others are no longer near,
+  so a touch-down made while `rest_fingers` seen fingers of the hand (itself included) are below
+  `rest_near_height_m` is PENDING (a hidden fingertip's height is the model's guess, a few
+  millimetres low from overhead: it says nothing about the hand coming down). It becomes a press as soon as the others are no longer near,
   or after `rest_window_s`, and nothing if the hand comes to rest first: a finger that was
   already down when the hand came to rest produces nothing. Only such touch-downs wait.
 - A key stays down while its finger stays down, so modifiers can be held and the system's
@@ -131,7 +132,7 @@ class PressConfig:
         it are released.
     rest_fingers: this many fingers of one hand on the desk at once are the hand resting (4: typing
         puts at most a striking finger, a held shift and a rollover neighbour down at once).
-    rest_near_height_m: a touch-down while at least rest_fingers fingers of the hand (itself
+    rest_near_height_m: a touch-down while at least rest_fingers seen fingers of the hand (itself
         included) are below this height may be the hand coming down to rest: it waits. It must
         stay below the hover height of typing fingers, or every press waits (8 mm, under the
         typist's 10 mm hover).
@@ -389,7 +390,7 @@ class PressDetector:
             # 4. Whole-hand rest: pending touch-downs were the hand coming down, not presses; at
             #    the onset let go of held keys other than modifiers.
             resting = sum(contact) >= cfg.rest_fingers
-            near = sum(kinds[f] == _TRACKED and heights[hand, f] < cfg.rest_near_height_m for f in range(N_FINGERS))
+            near = sum(kinds[f] == _TRACKED and heights[hand, f] < cfg.rest_near_height_m and seen[hand, f] for f in range(N_FINGERS))
             if resting:
                 for f, finger in enumerate(fingers):
                     if finger.phase in (Phase.PENDING, Phase.CONFIRM):
