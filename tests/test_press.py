@@ -418,12 +418,26 @@ def hand_floor_borrowed():
                       config={})
 
 
+def lowered_hand_teaches_no_floor():
+    s = Scene(60)
+    # The right hand is lowered three times, briskly, from 24 mm to hover at 9 mm: every finger
+    # falls together and stops. Then the index strikes and stops at 9 mm: still above the desk.
+    lowered = [15.0, 24.0, 16.0, 9.0, 9.5, 9.0, 15.0]
+    for k in range(3):
+        for finger in (INDEX, MIDDLE, RING, LITTLE):
+            s.move(RIGHT, finger, 3 + 10 * k, lowered)
+    s.move(RIGHT, INDEX, 43, [15.0, 24.0, 16.0, 9.0, 9.5, 9.0, 15.0])
+    return s.document("lowered_hand_teaches_no_floor", "A hand lowered to hover three times: its fingers "
+                      "fall together, which is no strike, and teaches no contact floor; the index's "
+                      "strike to 9 mm afterwards types nothing.", [], config={})
+
+
 SCENARIOS = [single_touch, hold, double_tap, bounce, resting_hand_together, resting_hand_slow,
              rest_after_press, hand_down_staggered, typing_neighbours_near, settle_vs_gentle_strike, typist_like,
              hover, shift_held, shift_same_frame, low_confidence, confidence_drop,
              hysteresis, glitch, tracking_lost, no_key, two_thumbs_space, unseen_thumb,
              struck_order_kept, neighbour_dragged_down, aim_slides_onto_its_key, aim_quick_tap,
-             biased_finger_learns_its_floor, hand_floor_borrowed]
+             biased_finger_learns_its_floor, hand_floor_borrowed, lowered_hand_teaches_no_floor]
 
 
 # -- golden files ----------------------------------------------------------------------------------

@@ -168,7 +168,10 @@ class PressConfig:
         longer than the model a few millimetres above it). floor_raise_max_m =
         floor_lower_max_m = 0 turns it off. floor_borrow: an index..little finger with fewer
         than floor_samples samples uses the samples of its hand's four fingers (the last
-        floor_window of them) once they are floor_samples or more.
+        floor_window of them) once they are floor_samples or more. floor_hand_drop_max: a fall
+        is no floor sample where the hand's other index..little fingers fell, over the same two
+        frames, by more than this fraction of it (median): that was the whole hand being
+        lowered, to hover or to rest, not a strike.
     """
 
     down_height_m: float = 0.0065
@@ -196,6 +199,7 @@ class PressConfig:
     floor_lower_max_m: float = 0.006
     floor_raise_max_m: float = 0.004
     floor_borrow: bool = True
+    floor_hand_drop_max: float = 0.5
 
     def __post_init__(self):
         for f in fields(self):
@@ -524,6 +528,7 @@ class PressDetector:
         out = heights.copy()
         for hand in range(N_HANDS):
             falls = {}                       # finger -> the height its strike-shaped fall stopped at
+            drops = {}                       # finger -> how far it fell over the same two frames
             for f, finger in enumerate(self._fingers[hand]):
                 h = float(heights[hand, f])
                 out[hand, f] = h - finger.floor_shift
@@ -536,6 +541,7 @@ class PressDetector:
                     continue
                 # A strike's shape: two frames of fast fall, then a frame that stays put.
                 (t0, h0), _, (t2, h2), (_, h3) = finger.raw
+                drops[f] = h0 - h2
                 if (h0 - h2 >= cfg.floor_drop_m and (h0 - h2) / (t2 - t0) >= cfg.floor_speed_mps
                         and abs(h3 - h2) <= cfg.floor_plateau_m):
                     falls[f] = min(h2, h3)
@@ -544,6 +550,11 @@ class PressDetector:
             # A neighbour dragged down with a strike falls in the same frames and stops above the
             # striking finger: of one hand's falls only the lowest is a strike.
             f = min(falls, key=falls.get)
+            # A strike is one finger's move: where the hand's other fingers fell with it, the
+            # whole hand was lowered (to hover, or to rest), and where it stopped is no floor.
+            others = [drops[g] for g in range(1, N_FINGERS) if g != f and g in drops]
+            if others and float(np.median(others)) > cfg.floor_hand_drop_max * drops[f]:
+                continue
             finger = self._fingers[hand][f]
             finger.floor_samples.append(falls[f])          # the last floor_window are kept
             # The shift changes only in the frame after a strike's bottom: a touch-down it makes
