@@ -114,6 +114,9 @@ class Background:
             grown = cv2.dilate(d, np.ones((3, 3), np.uint8))
             d = np.where(holes, grown, d)
         self.depth = d
+        # The image flat in float64 (exactly the float32 values) with a 0 after its last pixel,
+        # which stands in for every pixel outside the image: `at` is then one take.
+        self._flat = np.append(d.ravel().astype(np.float64), 0.0)
 
     def at(self, uv: np.ndarray) -> np.ndarray:
         """(n, 2) pixel coordinates -> (n,) background depth (0 = unknown or outside the image)."""
@@ -121,9 +124,7 @@ class Background:
         u = np.rint(uv[:, 0]).astype(np.int64)
         v = np.rint(uv[:, 1]).astype(np.int64)
         inside = (u >= 0) & (u < W) & (v >= 0) & (v < H)
-        # one flat index into the image (pixel 0 stands in outside, and is masked out)
-        flat = np.where(inside, v * W + u, 0)
-        return np.where(inside, self.depth.ravel().take(flat), 0.0).astype(np.float64)
+        return self._flat.take(np.where(inside, v * W + u, H * W))
 
     def observable(self, X: np.ndarray, K: np.ndarray, uv: np.ndarray | None = None) -> np.ndarray:
         """(n, 3) camera-frame points -> (n,) bool: far enough in front of the background.
@@ -263,7 +264,8 @@ def _visible(V, nx, dist, K, cell_px, tolerance_m, min_facing) -> np.ndarray:
     P = V.take(facing, axis=0)
     z = P[:, 2]
     ok = z > 1e-3
-    facing, P, z = facing[ok], P[ok], z[ok]
+    if not ok.all():         # (a hand in front of the camera: hardly ever, so skip the copies)
+        facing, P, z = facing[ok], P[ok], z[ok]
     u = (K[0, 0] * P[:, 0] / z + K[0, 2]) / cell_px
     v = (K[1, 1] * P[:, 1] / z + K[1, 2]) / cell_px
     cu = np.floor(u).astype(np.int64)

@@ -150,6 +150,7 @@ class LMSolver:
         self._incident = incident_faces(len(model.rest_vertices), model.faces)
         self._diag30 = (np.arange(30), np.arange(30))
         self._prior_weight = 1.0
+        self._prior_H: dict = {}      # (n, temporal, prior weight) -> `_prior_hessian`
         self._collision_idx = np.array([model.joint_index(nm) for nm in _COLLISION_NAMES])
         pos = {nm: i for i, nm in enumerate(_COLLISION_NAMES)}
         self._coll_a = np.array([pos[f"{a}_{j}"] for a, b, j in _COLLISION_PAIRS])
@@ -465,7 +466,8 @@ class LMSolver:
         c = self.cfg
         n = 31 if estimate_scale else 30
         if not cost_only:
-            H = np.zeros((n, n))
+            # The priors' Hessian is constant but for the collisions: made once per kind of solve.
+            H = self._prior_hessian(n, q_prev is not None)
             g = np.zeros(n)
         cost = 0.0
         # temporal prior
@@ -474,32 +476,24 @@ class LMSolver:
             r = (q - q_prev) * tw
             cost += 0.5 * r @ r
             if not cost_only:
-                H[self._diag30] += tw ** 2
                 g[:30] += tw * r
         # finger twists towards zero
         r = q[self._twist] / c.twist_sigma
         cost += 0.5 * r @ r
         if not cost_only:
-            H[self._twist, self._twist] += 1.0 / c.twist_sigma ** 2
             g[self._twist] += r / c.twist_sigma
         # DIP-PIP coupling: where the distal phalanx is seen end-on its angle is unobservable
         r = (q[self._dip] - c.dip_pip_ratio * q[self._pip]) / c.dip_coupling_sigma
         cost += 0.5 * r @ r
         if not cost_only:
-            # each pair's residual row is k at the DIP, -ratio k at the PIP: its outer product
-            # and gradient written out (the pairs share no DOF)
             k = 1.0 / c.dip_coupling_sigma
             kp = -c.dip_pip_ratio * k
-            dip, pip = self._dip, self._pip
-            H[dip, dip] += k * k
-            H[dip, pip] += k * kp
-            H[pip, dip] += kp * k
-            H[pip, pip] += kp * kp
-            g[dip] += k * r
-            g[pip] += kp * r
+            g[self._dip] += k * r
+            g[self._pip] += kp * r
         # soft limits (the hard clamp keeps q inside; this keeps steps from pushing against it)
         over = np.maximum(q - self._hi, 0) + np.minimum(q - self._lo, 0)
-        cost += 0.5 * np.sum((over / c.limit_sigma) ** 2)
+        if over.any():       # (a clamped q never is: adding 0.0 would change nothing)
+            cost += 0.5 * np.sum((over / c.limit_sigma) ** 2)
         # interpenetration of neighbouring fingers
         if posed is None:
             P = self.model.joint_positions(q, self._collision_idx)
@@ -510,8 +504,9 @@ class LMSolver:
         # |d| per pair as a (1, 3) @ (3, 1) product each: the same rounding as np.linalg.norm(d)
         dist = np.sqrt((D[:, None, :] @ D[:, :, None])[:, 0, 0])
         gaps = c.collision_min_m * s - dist
-        close = np.flatnonzero(gaps > 0)
-        if len(close):
+        near = gaps > 0
+        if near.any():
+            close = np.flatnonzero(near)
             Jp = None if cost_only else self.model.joint_jacobian(q, _COLLISION_NAMES)[1]
             for i in close:
                 ia, ib = self._coll_a[i], self._coll_b[i]
@@ -526,6 +521,31 @@ class LMSolver:
             r = (s - 1.0) / c.scale_sigma
             cost += 0.5 * r * r
             if not cost_only:
-                H[30, 30] += 1.0 / c.scale_sigma ** 2
                 g[30] += r / c.scale_sigma
         return cost if cost_only else (H, g, cost)
+
+    def _prior_hessian(self, n: int, temporal: bool) -> np.ndarray:
+        """(n, n) a fresh copy of the priors' constant Hessian (all but the collisions): the
+        temporal prior (when there is a previous pose), the twists, the DIP-PIP coupling and, for
+        n = 31, the scale. Every entry is the same sum, in the same order, as added term by term."""
+        key = (n, temporal, self._prior_weight)
+        H = self._prior_H.get(key)
+        if H is None:
+            c = self.cfg
+            H = np.zeros((n, n))
+            if temporal:
+                H[self._diag30] += (self._temporal_w * self._prior_weight) ** 2
+            H[self._twist, self._twist] += 1.0 / c.twist_sigma ** 2
+            # each DIP-PIP pair's residual row is k at the DIP, -ratio k at the PIP: its outer
+            # product written out (the pairs share no DOF)
+            k = 1.0 / c.dip_coupling_sigma
+            kp = -c.dip_pip_ratio * k
+            dip, pip = self._dip, self._pip
+            H[dip, dip] += k * k
+            H[dip, pip] += k * kp
+            H[pip, dip] += kp * k
+            H[pip, pip] += kp * kp
+            if n == 31:
+                H[30, 30] += 1.0 / c.scale_sigma ** 2
+            self._prior_H[key] = H
+        return H.copy()

@@ -88,7 +88,8 @@ def _corner_coordinates(vertices: np.ndarray, triangles: np.ndarray):
     """((x, y, z) of corner 0, of corner 1, of corner 2), each (F,) contiguous."""
     coords = np.ascontiguousarray(vertices.T)
     corners = np.ascontiguousarray(triangles.T)
-    return [[coords[k][corners[i]] for k in range(3)] for i in range(3)]
+    # (np.take: the same elements as fancy indexing, quicker)
+    return [[coords[k].take(corners[i]) for k in range(3)] for i in range(3)]
 
 
 def face_normals(corners: np.ndarray) -> np.ndarray:

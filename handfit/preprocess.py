@@ -378,9 +378,9 @@ class Preprocessor:
         # 1. Foreground.
         if background is not None:
             mode = "background"
-            bg_valid = (background > cfg.z_min_m) & (background < cfg.z_max_m)
+            bg_valid, bg_unknown, bg_near = self._background_terms(background)
             # Where the reference frame has no measurement, anything valid may be a hand.
-            fg = valid & (~bg_valid | (depth < background - cfg.background_threshold_m))
+            fg = valid & (bg_unknown | (depth < bg_near))
             if cfg.weak_window_px > 0:
                 fg = _grow_into_weak(fg, depth, background, valid & bg_valid, cfg)
         else:
@@ -463,6 +463,17 @@ class Preprocessor:
             obs.loose_points = np.concatenate([p for p, _ in loose_parts])
             obs.loose_pixels = np.concatenate([u for _, u in loose_parts])
         return obs
+
+    def _background_terms(self, background: np.ndarray):
+        """(measured, not measured, background - background_threshold_m) of the reference frame:
+        it is the same array frame after frame, so they are computed once for it (the array is
+        kept with them, so its id can not be reused by another)."""
+        cached = getattr(self, "_bg_terms", None)
+        if cached is None or cached[0] is not background:
+            cfg = self.cfg
+            bg_valid = (background > cfg.z_min_m) & (background < cfg.z_max_m)
+            cached = self._bg_terms = (background, bg_valid, ~bg_valid, background - cfg.background_threshold_m)
+        return cached[1:]
 
     def _filter(self, region: _Region, depth: np.ndarray, depth_filtered: np.ndarray, K: np.ndarray):
         """The paper's Gaussian on one region's pixels, written into depth_filtered (H, W), and the

@@ -215,8 +215,10 @@ class HandTrack:
         r = self.lm.solve(data, q_alt, K, self.rng, q_prev=None, scale=self.scale,
                           iterations=self.cfg.retry_iterations, final_pairs=False)
         seed = int(self.rng.integers(1 << 30))
-        before = self.chamfer(q, self.scale, data, K, seed=seed)
-        after = self.chamfer(r.q, self.scale, data, K, seed=seed)
+        # (both scores on the same sample of the data, drawn once)
+        sample = self._chamfer_sample(data, seed)
+        before = self.chamfer(q, self.scale, data, K, sample=sample)
+        after = self.chamfer(r.q, self.scale, data, K, sample=sample)
         if after < before - self.cfg.retry_gain_m:
             self._coverage = (r.m2d_inliers, r.d2m_inliers)
             self._observed = r.finger_observed
@@ -300,23 +302,33 @@ class HandTrack:
             q[:3] += centroid - sel.mean(axis=0)
         return q
 
-    def chamfer(self, q: np.ndarray, scale: float, data: HandData, K: np.ndarray, seed: int | None = None) -> float:
+    def chamfer(self, q: np.ndarray, scale: float, data: HandData, K: np.ndarray, seed: int | None = None,
+                sample: np.ndarray | None = None) -> float:
         """Symmetric fitting error (metres): visible model -> data plus data -> visible model.
 
         Eq. 11 alone looks only from the model, so a hand fitted the wrong way round (fingers
         where the wrist is) can score well by covering part of the data; the data side catches it.
+        The data side is a sample of the measurements: `sample` (points (k, 3), from
+        `_chamfer_sample`), else drawn with seed (None: the track's generator).
         """
         m = self.model
-        V1 = m.vertices(q)
+        V1 = m._skin(m._posed(q))           # the model's cached skin: read only
         V = scaled(V1, q, scale)
         vis = visible_vertices(V, vertex_normals(V1, m.faces, m._incidence), K)
         if len(vis) < 20:
             return float("inf")
-        d1, _ = data.tree.query(V[vis])
-        rng = self.rng if seed is None else np.random.default_rng(seed)
-        sample = rng.choice(len(data.points), min(800, len(data.points)), replace=False)
-        d2, _ = cKDTree(V[vis], balanced_tree=False, compact_nodes=False).query(data.points[sample])
+        Vv = V.take(vis, axis=0)
+        d1, _ = data.tree.query(Vv)
+        if sample is None:
+            sample = self._chamfer_sample(data, seed)
+        d2, _ = cKDTree(Vv, balanced_tree=False, compact_nodes=False).query(sample)
         return float(np.mean(d1) + np.mean(d2))
+
+    def _chamfer_sample(self, data: HandData, seed: int | None = None) -> np.ndarray:
+        """(k, 3) the measurements `chamfer` scores the data side on: a sample drawn with seed
+        (None: the track's generator)."""
+        rng = self.rng if seed is None else np.random.default_rng(seed)
+        return data.points[rng.choice(len(data.points), min(800, len(data.points)), replace=False)]
 
     def _turned_palms(self, data: HandData, r, K: np.ndarray):
         """Of the fit r and its palm turned in-plane by each of cfg.init_palm_turns (about the
@@ -326,8 +338,8 @@ class HandTrack:
             return r
         m = self.model
         centroid = data.points.mean(axis=0)
-        seed = int(self.rng.integers(1 << 30))
-        best, best_score = r, self.chamfer(r.q, r.scale, data, K, seed=seed)
+        sample = self._chamfer_sample(data, int(self.rng.integers(1 << 30)))
+        best, best_score = r, self.chamfer(r.q, r.scale, data, K, sample=sample)
         palm2cam = m.palm_transform(r.q)
         for angle in self.cfg.init_palm_turns:
             # 1. turn the palm frame about its own z axis (its normal), around the centroid.
@@ -338,7 +350,7 @@ class HandTrack:
             # 2. refit from there, the scale free as in the refinement.
             rt = self.lm.solve(data, m.with_palm_transform(r.q, T), K, self.rng, scale=r.scale,
                                estimate_scale=True, iterations=self.cfg.init_turn_iterations)
-            score = self.chamfer(rt.q, rt.scale, data, K, seed=seed)
+            score = self.chamfer(rt.q, rt.scale, data, K, sample=sample)
             if score < best_score:
                 best, best_score = rt, score
         return best
