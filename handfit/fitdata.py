@@ -179,9 +179,14 @@ class HandData:
         normals = depth_normals(pixels, depth, K, step=3)
         # Outline points: the sensor loses the last pixels before a depth edge, so the nearest
         # measurement to a model point beyond the outline is not its true partner.
-        valid = (depth > 0).astype(np.uint8)
+        # Two 3 x 3 erosions read 2 pixels around a point: on the points' bounding box grown by
+        # that much the eroded image is the whole image's at every point.
+        H, W = depth.shape
+        u, v = pixels[:, 0], pixels[:, 1]
+        u0, v0 = max(int(u.min()) - 2, 0), max(int(v.min()) - 2, 0)
+        valid = (depth[v0:min(int(v.max()) + 3, H), u0:min(int(u.max()) + 3, W)] > 0).astype(np.uint8)
         inner = cv2.erode(valid, np.ones((3, 3), np.uint8), iterations=2)
-        boundary = inner[pixels[:, 1], pixels[:, 0]] == 0
+        boundary = inner[v - v0, u - u0] == 0
         bad = ~np.isfinite(normals).all(axis=1)
         if np.any(bad):
             normals[bad] = -points[bad] / np.linalg.norm(points[bad], axis=1, keepdims=True)
@@ -200,30 +205,44 @@ def depth_normals(pixels: np.ndarray, depth: np.ndarray, K: np.ndarray, step: in
     u = pixels[:, 0].astype(np.int64)
     v = pixels[:, 1].astype(np.int64)
     fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
-
     flat = depth.ravel()
-
-    def back(uu, vv):
-        # (np.minimum / np.maximum and one flat np.take: np.clip and depth[vv, uu], quicker)
-        uu = np.minimum(np.maximum(uu, 0), W - 1)
-        vv = np.minimum(np.maximum(vv, 0), H - 1)
-        z = flat.take(vv * W + uu).astype(np.float64)
-        return np.stack([(uu - cx) * z / fx, (vv - cy) * z / fy, z], axis=1), z
-
-    c, zc = back(u, v)
-    out = []
-    for du, dv in ((step, 0), (0, step)):
-        a, za = back(u + du, v + dv)
-        b, zb = back(u - du, v - dv)
-        ok_a = (za > 0) & (np.abs(za - zc) < 0.01)
-        ok_b = (zb > 0) & (np.abs(zb - zc) < 0.01)
-        a = np.where(ok_a[:, None], a, c)
-        b = np.where(ok_b[:, None], b, c)
-        out.append(a - b)
-    n = np.cross(out[0], out[1])
-    norm = np.linalg.norm(n, axis=1, keepdims=True)
-    n = np.where(norm > 1e-12, n / np.maximum(norm, 1e-12), np.nan)
-    flip = np.einsum("ij,ij->i", n, c) > 0
+    # Every point and difference as its three coordinate arrays (the same arithmetic as on (n, 3)
+    # rows, np.cross and np.linalg.norm included, without their overhead); a neighbour along u
+    # shares the centre's v and the other way round, so those are clamped and offset once.
+    # (np.minimum / np.maximum and one flat np.take: np.clip and depth[vv, uu], quicker)
+    uc = np.minimum(np.maximum(u, 0), W - 1)
+    vc = np.minimum(np.maximum(v, 0), H - 1)
+    row = vc * W
+    du_c, dv_c = uc - cx, vc - cy
+    zc = flat.take(row + uc).astype(np.float64)
+    c = (du_c * zc / fx, dv_c * zc / fy, zc)
+    diffs = []
+    for along_u in (True, False):
+        ends = []
+        for shift in (step, -step):
+            if along_u:
+                uu = np.minimum(np.maximum(u + shift, 0), W - 1)
+                z = flat.take(row + uu).astype(np.float64)
+                p = ((uu - cx) * z / fx, dv_c * z / fy, z)
+            else:
+                vv = np.minimum(np.maximum(v + shift, 0), H - 1)
+                z = flat.take(vv * W + uc).astype(np.float64)
+                p = (du_c * z / fx, (vv - cy) * z / fy, z)
+            ok = (z > 0) & (np.abs(z - zc) < 0.01)
+            ends.append([np.where(ok, pk, ck) for pk, ck in zip(p, c)])
+        a, b = ends
+        diffs.append([ak - bk for ak, bk in zip(a, b)])
+    (x0, y0, z0), (x1, y1, z1) = diffs
+    nx = y0 * z1 - z0 * y1
+    ny = z0 * x1 - x0 * z1
+    nz = x0 * y1 - y0 * x1
+    norm = np.sqrt(nx * nx + ny * ny + nz * nz)
+    good = norm > 1e-12
+    den = np.maximum(norm, 1e-12)
+    n = np.empty((len(u), 3))
+    for k, comp in enumerate((nx, ny, nz)):
+        n[:, k] = np.where(good, comp / den, np.nan)
+    flip = np.einsum("ij,ij->i", n, np.stack(c, axis=1)) > 0
     n[flip] *= -1
     return n
 
