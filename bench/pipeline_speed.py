@@ -12,9 +12,9 @@ Printed per camera: fps as `evaluate_sequence` reports it (frames over the summe
   track       Tracker.update, of which
     assign      Tracker._assign_by_model (split touching hands by the fitted skins)
     data        HandData.from_depth + Silhouette.from_mask in this process
-    submit      sending the right hand's frame to the worker
+    submit      sending the right hand's frame to the worker (the depth, then the hand)
     left        the left hand's HandTrack.update (the LM fit, its retry, confidence)
-    wait        waiting for the worker's result
+    wait        waiting for the worker's silhouette of the frame and for its result
   rest        key plane, press detection, bookkeeping
 (wall clock and CPU time of this thread: on a busy machine the wall clock of a stage includes
 the time other processes ran), and the CPU milliseconds per frame of this process and of the
@@ -118,8 +118,11 @@ def run(camera: str, frames: int | None, cache: Path) -> dict:
     timers.wrap(Preprocessor, "process", "preprocess")
     timers.wrap(trk.Tracker, "update", "track")
     timers.wrap(trk.Tracker, "_assign_by_model", "assign")
-    timers.wrap(trk._RemoteTrack, "submit", "submit")
-    timers.wrap(trk._RemoteTrack, "result", "wait")
+    # (each where the checkout has it: --compare runs this file on another checkout's code)
+    for name, stage in (("submit", "submit"), ("submit_frame", "submit"), ("submit_hand", "submit"),
+                        ("result", "wait"), ("silhouette", "wait")):
+        if hasattr(trk._RemoteTrack, name):
+            timers.wrap(trk._RemoteTrack, name, stage)
     # The left hand's update in this process (the worker's own update is not seen here).
     timers.wrap(trk.HandTrack, "update", "left", only=lambda self, *a: self.label == "left")
     data_total = [0.0, 0.0]

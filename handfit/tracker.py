@@ -481,23 +481,42 @@ class Tracker:
             bg = self._bg
         per_label = {h: None for h in HANDS}
         hands = {h.label: (h.points, h.pixels) for h in observation.hands if h.label in per_label}
+        remote = self._remote
+        # A running worker gets the frame's depth first: it builds the silhouette (the same for
+        # both hands) while this process splits the hands, and sends it back for the left hand.
+        framed = False
+        if remote is not None:
+            try:
+                framed = remote.submit_frame(observation.depth_filtered, observation.K, background,
+                                             background_threshold_m)
+            except (OSError, EOFError, ValueError) as exc:
+                remote = self._drop_worker(exc)
         if len(hands) == 2 and all(self.tracks[h].q is not None for h in HANDS):
             hands = self._assign_by_model(hands, (observation.loose_points, observation.loose_pixels))
         hands = {k: v for k, v in hands.items() if len(v[0]) >= self.cfg.min_points}
-        remote = self._remote
         if remote is None and self.cfg.workers >= 2 and len(hands) == 2:
             remote = self._remote = _RemoteTrack(self.tracks["right"], self.cfg, self._lm_cfg, self._pmf_cfg,
                                                  [self._seed, 1], observation.depth_filtered.shape)
         if remote is not None:
             # The right hand goes to the worker first, the left is fitted here meanwhile.
             try:
-                remote.submit(hands.get("right"), observation.depth_filtered, observation.K, background,
-                              background_threshold_m)
+                if framed:
+                    remote.submit_hand(hands.get("right"))
+                else:
+                    remote.submit(hands.get("right"), observation.depth_filtered, observation.K, background,
+                                  background_threshold_m)
             except (OSError, EOFError, ValueError) as exc:
                 remote = self._drop_worker(exc)
-        # (after the worker has its frame: it builds its own silhouette meanwhile)
-        fg = observation.depth_filtered > 0
-        sil = Silhouette.from_mask(fg) if fg.any() else None
+        have_sil = False
+        if remote is not None and framed:
+            try:
+                sil, have_sil = remote.silhouette(), True
+            except (OSError, EOFError, RuntimeError) as exc:
+                remote = self._drop_worker(exc)
+        if not have_sil:
+            # (after the worker has its frame: it builds its own silhouette meanwhile)
+            fg = observation.depth_filtered > 0
+            sil = Silhouette.from_mask(fg) if fg.any() else None
         for label, (points, pixels) in hands.items():
             if remote is not None and label == "right":
                 continue
@@ -534,12 +553,15 @@ class Tracker:
         return None
 
 
-def _worker_main(fd: int, shared_fd: int = -1, shared_bytes: int = 0) -> None:
+def _worker_main(fd: int, shared_fd: int = -1, shared_bytes: int = 0, sil_start: int = 0) -> None:
     """Entry point of the worker process: on the socket it was given, the track's set-up, then
-    work; shared_fd: the frame buffer's memory file (-1: none, every frame comes by the socket)."""
+    work; shared_fd: the frame buffer's memory file (-1: none, every frame comes by the socket);
+    sil_start: where in it the worker writes its silhouette."""
     conn = Connection(fd)
     label, side, shape, cfg, lm_cfg, pmf_cfg, seed, state = conn.recv()
     shared = _SharedFrame(shared_bytes, fd=shared_fd) if shared_fd >= 0 else None
+    if shared is not None:
+        shared.sil_start = sil_start
     _track_worker(conn, label, side, shape, cfg, lm_cfg, pmf_cfg, seed, state, shared)
 
 
@@ -551,12 +573,15 @@ class _SharedFrame:
 
     Protocol: the tracker writes the arrays of frame t, then sends their layout; it writes frame
     t + 1 only after the worker's result of frame t, and the worker reads them only in between.
+    Behind them (from sil_start) the worker writes its silhouette of frame t, which the tracker
+    reads until the end of frame t; the worker writes the next one only when frame t + 1 comes.
     """
 
     ALIGN = 64
 
     def __init__(self, nbytes: int, fd: int | None = None):
         self.nbytes = int(nbytes)
+        self.sil_start = self.nbytes      # where the worker's silhouette goes (the tracker sets it)
         self.owner = fd is None
         # (close-on-exec: only the worker, given it by pass_fds, inherits it)
         self.fd = os.memfd_create("handfit-frame") if fd is None else fd
@@ -572,19 +597,27 @@ class _SharedFrame:
         except (AttributeError, OSError):
             return None
 
-    def write(self, arrays: list[np.ndarray]) -> list | None:
-        """Copy the arrays in; returns their layout [(offset, shape, dtype str)], or None when
-        they do not fit (the caller sends them by the socket instead)."""
-        layout, offset = [], 0
+    def write(self, arrays: list[np.ndarray], start: int = 0, end: int | None = None) -> list | None:
+        """Copy the arrays in, from offset start on and below end (default: the buffer's end);
+        returns their layout [(offset, shape, dtype str)], or None when they do not fit (the
+        caller sends them by the socket instead)."""
+        layout, offset = [], start
+        end = self.nbytes if end is None else end
         for a in arrays:
             offset = -(-offset // self.ALIGN) * self.ALIGN
-            if offset + a.nbytes > self.nbytes:
+            if offset + a.nbytes > end:
                 return None
             layout.append((offset, a.shape, a.dtype.str))
             offset += a.nbytes
         for a, (off, shape, dtype) in zip(arrays, layout):
             np.ndarray(shape, dtype, buffer=self.buf, offset=off)[...] = a
         return layout
+
+    @staticmethod
+    def end_of(layout: list) -> int:
+        """The offset just after the arrays of a layout."""
+        off, shape, dtype = layout[-1]
+        return off + int(np.prod(shape, dtype=np.int64)) * np.dtype(dtype).itemsize
 
     def read(self, layout: list) -> list[np.ndarray]:
         """Views of the arrays written with `write` (valid until the next frame is written)."""
@@ -609,6 +642,7 @@ def _track_worker(conn, label: str, side: str, shape: dict, cfg: TrackerConfig, 
     for k, v in state.items():            # continue where the in-process track left off
         setattr(track, k, v)
     bg_key, bg = None, None
+    frame = None                          # ("frame" then "hand"): (depth, K, silhouette)
     while True:
         try:
             cmd, payload = conn.recv()
@@ -619,6 +653,42 @@ def _track_worker(conn, label: str, side: str, shape: dict, cfg: TrackerConfig, 
         if cmd == "reset":
             track.reset()
             conn.send(None)
+            continue
+        if cmd == "frame":                  # the depth is in the shared buffer, the hand follows
+            layout, K, background, threshold, key = payload
+            try:
+                depth = shared.read(layout)[0]
+                if key is None:
+                    bg_key, bg = None, None
+                elif key != bg_key:
+                    bg_key, bg = key, Background(np.asarray(background, np.float32), threshold)
+                fg = depth > 0
+                sil = Silhouette.from_mask(fg) if fg.any() else None
+                frame = (depth, K, sil)
+                reply = None
+                if sil is not None:
+                    # (it always fits: its window is at most the image)
+                    sil_layout = shared.write([sil.dist, sil.gu, sil.gv], start=shared.sil_start)
+                    reply = (sil_layout, sil.u0, sil.v0, sil.image_size)
+                conn.send(("sil", reply))
+            except Exception as exc:      # reported to the caller, who decides
+                frame = None
+                conn.send(("error", repr(exc)))
+            continue
+        if cmd == "hand":                   # the right hand of the frame just sent
+            has_hand, layout = payload
+            try:
+                depth, K, sil = frame
+                frame = None
+                hand = None
+                if has_hand:
+                    arrays = shared.read(layout)
+                    # (copies: the points outlive this frame's buffer in the solver's data)
+                    hand = (arrays[0].copy(), arrays[1].copy())
+                data = None if hand is None else HandData.from_depth(hand[0], hand[1], depth, K, sil, bg)
+                conn.send(("ok", track.update(data, K), (track.q, track.scale)))
+            except Exception as exc:      # reported to the caller, who decides
+                conn.send(("error", repr(exc), None))
             continue
         hand, depth, K, background, threshold, key = payload
         if cmd == "update_shared":          # the arrays are in the shared buffer
@@ -657,14 +727,19 @@ class _RemoteTrack:
         parent, child = socket.socketpair()
         # The frame buffer holds a depth image and a hand's points and pixels (at most one per
         # pixel); its pages are only allocated as they are written.
+        # Behind them, the worker's silhouette of the frame (three float32 images at most).
         h, w = image_shape
-        self.shared = _SharedFrame.create(h * w * (4 + 24 + 16) + 4 * _SharedFrame.ALIGN)
+        sil_start = h * w * (4 + 24 + 16) + 4 * _SharedFrame.ALIGN
+        self.shared = _SharedFrame.create(sil_start + h * w * 12 + 4 * _SharedFrame.ALIGN)
+        if self.shared is not None:
+            self.shared.sil_start = sil_start
+        self._hand_start = None           # after submit_frame: where the hand's arrays go
         code = ("import sys; from handfit.tracker import _worker_main; "
                 "_worker_main(*(int(a) for a in sys.argv[1:]))")
         env = dict(os.environ, OPENBLAS_NUM_THREADS=os.environ.get("OPENBLAS_NUM_THREADS", "1"))
         args, fds = [str(child.fileno())], [child.fileno()]
         if self.shared is not None:
-            args += [str(self.shared.fd), str(self.shared.nbytes)]
+            args += [str(self.shared.fd), str(self.shared.nbytes), str(self.shared.sil_start)]
             fds.append(self.shared.fd)
         self.proc = subprocess.Popen([sys.executable, "-c", code, *args], env=env,
                                      stdin=subprocess.DEVNULL, pass_fds=fds)
@@ -686,6 +761,43 @@ class _RemoteTrack:
             self.conn.send(("update_shared", (hand is not None, layout, K, payload_bg, threshold, key)))
         else:
             self.conn.send(("update", (hand, depth, K, payload_bg, threshold, key)))
+
+    def submit_frame(self, depth, K, background, threshold) -> bool:
+        """The first half of a frame: its depth, from which the worker builds the silhouette
+        (`silhouette`); the right hand follows by `submit_hand`. False: not sent (no shared
+        buffer, or the depth does not fit it): send the whole frame by `submit` instead."""
+        if self.shared is None:
+            return False
+        layout = self.shared.write([depth], end=self.shared.sil_start)
+        if layout is None:
+            return False
+        key = (id(background), threshold) if background is not None else None
+        payload_bg = background if key is not None and key != self._bg_sent else None
+        self._bg_sent = key
+        self.conn.send(("frame", (layout, K, payload_bg, threshold, key)))
+        self._hand_start = _SharedFrame.end_of(layout)
+        return True
+
+    def submit_hand(self, hand) -> None:
+        """The second half of a frame: the right hand (points, pixels), or None."""
+        layout = None
+        if hand is not None:
+            layout = self.shared.write([hand[0], hand[1]], start=self._hand_start, end=self.shared.sil_start)
+            if layout is None:
+                raise ValueError("the hand's points do not fit the shared frame buffer")
+        self.conn.send(("hand", (hand is not None, layout)))
+
+    def silhouette(self) -> Silhouette | None:
+        """The worker's silhouette of the frame sent by `submit_frame` (views of the shared
+        buffer, valid until the next frame is sent): the same as Silhouette.from_mask here."""
+        msg = self.conn.recv()
+        if msg[0] != "sil":
+            raise RuntimeError(f"hand worker failed: {msg[1]}")
+        if msg[1] is None:
+            return None
+        layout, u0, v0, image_size = msg[1]
+        dist, gu, gv = self.shared.read(layout)
+        return Silhouette(dist=dist, gu=gu, gv=gv, u0=u0, v0=v0, image_size=image_size)
 
     def result(self) -> HandState:
         status, st, qs = self.conn.recv()

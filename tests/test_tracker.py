@@ -168,3 +168,38 @@ def test_without_a_shared_frame_buffer_the_worker_gets_its_frames_by_the_socket(
         tips[workers] = np.stack([s.fingertips for s in states])
     # (the same fit to rounding: the worker's BLAS may sum in another order)
     np.testing.assert_allclose(tips[1], tips[2], rtol=0, atol=1e-9)
+
+
+def test_the_worker_builds_the_same_silhouette_as_this_process():
+    """With a worker, the frame's silhouette comes from the worker (built while this process
+    splits the hands): it must be the one Silhouette.from_mask builds here."""
+    from handfit.fitdata import Silhouette
+    from handfit.preprocess import Preprocessor
+    from vkeyboard.simulate import VirtualTypist
+
+    typist = VirtualTypist(text="fj", seed=1, camera="front")
+    bg = typist.background_raw.astype(np.float32) * np.float32(typist.settings.depth_unit_m)
+    pre = Preprocessor()
+    tracker = Tracker(TrackerConfig(workers=2))
+    try:
+        tracker.update(pre.process(typist.depth_m(0), typist.K, bg), bg)
+        remote = tracker._remote
+        assert remote is not None
+        if remote.shared is None:            # no memory files here: the old protocol only
+            return
+        obs = pre.process(typist.depth_m(1), typist.K, bg)
+        assert remote.submit_frame(obs.depth_filtered, obs.K, bg, obs.background_band_m)
+        remote.submit_hand(None)
+        theirs = remote.silhouette()
+        remote.result()
+        ours = Silhouette.from_mask(obs.depth_filtered > 0)
+        for k in ("dist", "gu", "gv"):
+            a, b = getattr(ours, k), getattr(theirs, k)
+            assert a.dtype == b.dtype and np.array_equal(a, b)
+        assert (ours.u0, ours.v0, ours.image_size) == (theirs.u0, theirs.v0, theirs.image_size)
+        del theirs
+        # the tracker goes on with the worker in step
+        states = tracker.update(pre.process(typist.depth_m(2), typist.K, bg), bg)
+        assert all(s.present for s in states) and tracker._remote is remote
+    finally:
+        tracker.close()
