@@ -21,6 +21,9 @@ from .skeleton import BONE_NAMES, DOF_NAMES, LIMITS, N_BONES, N_DOF, Pose, Skele
 from .skin import build_skin
 
 SIDES = ("right", "left")
+# The cross product's index pairs: coordinate k of a x b is a_i b_j - a_j b_i, (i, j) = (I[k], J[k]).
+_CROSS_I = np.array([1, 2, 0])
+_CROSS_J = np.array([2, 0, 1])
 
 
 @dataclass
@@ -284,13 +287,15 @@ class HandModel:
         a = pose.axes
         J[:, :, :3] = W[:, None, :3] * a[:3].T[None]
         S = xt @ self._dep_t_revolute.take(idx, axis=0)                            # (n, 3, 27)
-        rel = S - W[:, None, 3:] * np.ascontiguousarray(pose.origins[3:].T)[None]
+        rel = W[:, None, 3:] * np.ascontiguousarray(pose.origins[3:].T)[None]
+        np.subtract(S, rel, out=rel)           # S - W o, without another temporary
         ar = a[3:]
-        # omega x rel, written out (np.cross is several times slower on small trailing axes)
-        for k, (i, j) in enumerate(((1, 2), (2, 0), (0, 1))):
-            col = ar[:, i] * rel[:, j]
-            col -= ar[:, j] * rel[:, i]
-            if scale is None:
-                J[:, k, 3:] = col
-            else:
-                np.multiply(col, scale, out=J[:, k, 3:])
+        # omega x rel, written out (np.cross is several times slower on small trailing axes), its
+        # three coordinates at once: coordinate k is omega_i rel_j - omega_j rel_i for (i, j) the
+        # k-th of (1, 2), (2, 0), (0, 1).
+        cross = ar.take(_CROSS_I, axis=1).T[None] * rel.take(_CROSS_J, axis=1)
+        cross -= ar.take(_CROSS_J, axis=1).T[None] * rel.take(_CROSS_I, axis=1)
+        if scale is None:
+            J[:, :, 3:] = cross
+        else:
+            np.multiply(cross, scale, out=J[:, :, 3:])
