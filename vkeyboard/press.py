@@ -41,9 +41,10 @@ One small state machine per finger (hand 0 = left, 1 = right; fingers 0..4 = thu
   auto-repeat). A hand lowered onto the desk lands one fingertip a frame or two before the others:
   so a touch-down made while `rest_fingers` seen fingers of the hand (itself included) are below
   `rest_near_height_m` is PENDING (a hidden fingertip's height is the model's guess, a few
-  millimetres low from overhead: it says nothing about the hand coming down). It becomes a press as soon as the others are no longer near,
-  or after `rest_window_s`, and nothing if the hand comes to rest first: a finger that was
-  already down when the hand came to rest produces nothing. Only such touch-downs wait.
+  millimetres low from overhead: it says nothing about the hand coming down). It becomes a
+  press as soon as the others are no longer near, or after `rest_window_s`, and nothing if the
+  hand comes to rest first: a finger that was already down when the hand came to rest produces
+  nothing. Only such touch-downs wait.
 - A key stays down while its finger stays down, so modifiers can be held and the system's
   auto-repeat works. `min_dwell_s` is the least time a key stays down: a lift sooner holds the
   key-up back to the first frame after it.
@@ -394,7 +395,8 @@ class PressDetector:
             # 4. Whole-hand rest: pending touch-downs were the hand coming down, not presses; at
             #    the onset let go of held keys other than modifiers.
             resting = sum(contact) >= cfg.rest_fingers
-            near = sum(kinds[f] == _TRACKED and heights[hand, f] < cfg.rest_near_height_m and seen[hand, f] for f in range(N_FINGERS))
+            near = sum(kinds[f] == _TRACKED and seen[hand, f] and heights[hand, f] < cfg.rest_near_height_m
+                       for f in range(N_FINGERS))
             if resting:
                 for f, finger in enumerate(fingers):
                     if finger.phase in (Phase.PENDING, Phase.CONFIRM):
