@@ -33,3 +33,30 @@ def makehuman_skin(model):
     from handfit.retarget import RetargetedSkin
 
     return RetargetedSkin.from_npz(shared_path("makehuman-hand", "right_hand.npz"), model)
+
+
+def fingertips_fitted_here_and_in_a_worker(n_frames: int, check=None) -> dict:
+    """{workers: (2, 5, 3) fingertips after n_frames of a short front-camera typist sequence},
+    tracked with both hands fitted in this process (workers=1) and with the right hand in a
+    worker process (workers=2). check(tracker, states, workers), if given, runs before the
+    tracker is closed."""
+    from handfit.preprocess import Preprocessor
+    from handfit.tracker import Tracker, TrackerConfig
+    from vkeyboard.simulate import VirtualTypist
+
+    typist = VirtualTypist(text="fj", seed=1, camera="front")
+    bg = typist.background_raw.astype(np.float32) * np.float32(typist.settings.depth_unit_m)
+    frames = [typist.depth_m(k) for k in range(n_frames)]
+    tips = {}
+    for workers in (1, 2):
+        pre = Preprocessor()
+        tracker = Tracker(TrackerConfig(workers=workers))
+        try:
+            for depth in frames:
+                states = tracker.update(pre.process(depth, typist.K, bg), bg)
+            if check is not None:
+                check(tracker, states, workers)
+        finally:
+            tracker.close()
+        tips[workers] = np.stack([s.fingertips for s in states])
+    return tips

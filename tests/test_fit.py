@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import shared_path
+from conftest import fingertips_fitted_here_and_in_a_worker, shared_path
 
 from handfit import HandModel, HandShape
 from handfit.fitdata import Background, HandData, Silhouette
@@ -166,24 +166,11 @@ def test_real_sr305_open_palms_are_fitted():
 
 def test_the_second_hand_in_a_worker_process_gives_the_same_fit():
     """workers=2 fits the right hand in another process; the result must not depend on it."""
-    from handfit.preprocess import Preprocessor
-    from handfit.tracker import Tracker, TrackerConfig
-    from vkeyboard.simulate import VirtualTypist
 
-    typist = VirtualTypist(text="fj", seed=1, camera="front")
-    bg = typist.background_raw.astype(np.float32) * np.float32(typist.settings.depth_unit_m)
-    frames = [typist.depth_m(k) for k in range(4)]
-    tips = {}
-    for workers in (1, 2):
-        pre = Preprocessor()
-        tracker = Tracker(TrackerConfig(workers=workers))
-        try:
-            for depth in frames:
-                states = tracker.update(pre.process(depth, typist.K, bg), bg)
-        finally:
-            tracker.close()
-        tips[workers] = np.stack([s.fingertips for s in states])
+    def both_present(tracker, states, workers):
         assert all(s.present for s in states)
+
+    tips = fingertips_fitted_here_and_in_a_worker(4, check=both_present)
     np.testing.assert_allclose(tips[1], tips[2], atol=1e-9)
 
 

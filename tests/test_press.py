@@ -709,16 +709,21 @@ def test_a_quick_tap_while_the_hand_hovers_low_is_typed():
     assert _as_tuples(events) == [(2, "KEY_J", True), (3, "KEY_J", False)]
 
 
+def _right_index_hidden_and_restarted():
+    """(observed (2, 5) with the right index hidden, refit (2, 5) with it restarted, no refit)."""
+    hidden = np.ones((2, 5))
+    hidden[RIGHT, INDEX] = 0.0
+    refit = np.zeros((2, 5), bool)
+    refit[RIGHT, INDEX] = True
+    return hidden, refit, np.zeros((2, 5), bool)
+
+
 def test_a_hidden_fingertip_restarted_onto_the_desk_does_not_press():
     """The tracker restarts a finger's fit now and then (a finger curled out of its data). Seen
     from above, a hidden fingertip can drop from 30 mm to the desk in that frame without having
     moved: no key. The same drop of a fingertip the camera sees is measured, and types."""
     ones = np.ones(2)
-    hidden = np.ones((2, 5))
-    hidden[RIGHT, INDEX] = 0.0
-    refit = np.zeros((2, 5), bool)
-    refit[RIGHT, INDEX] = True
-    none = np.zeros((2, 5), bool)
+    hidden, refit, none = _right_index_hidden_and_restarted()
     frames = [(30.0, none), (0.5, refit), (0.5, none), (0.5, none), (0.5, none)]
     detectors = {}
     for name, observed, expected in (("hidden", hidden, []), ("seen", np.ones((2, 5)), [(2, "KEY_J", True)])):
@@ -738,11 +743,7 @@ def test_a_hidden_fingertip_restarted_while_lifted_and_then_tracked_down_presses
     """A restart that finds a hidden finger lifted (the fit had lagged behind it) is where the
     finger is: tracked down from there in the next frames, it strikes and types."""
     ones = np.ones(2)
-    hidden = np.ones((2, 5))
-    hidden[RIGHT, INDEX] = 0.0
-    refit = np.zeros((2, 5), bool)
-    refit[RIGHT, INDEX] = True
-    none = np.zeros((2, 5), bool)
+    hidden, refit, none = _right_index_hidden_and_restarted()
     frames = [(12.0, none), (16.0, refit), (6.7, none), (-2.8, none), (-2.5, none), (12.0, none)]
     detector = PressDetector(LAYOUT)
     events = []

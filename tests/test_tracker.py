@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import numpy as np
+from conftest import fingertips_fitted_here_and_in_a_worker
 
 from handfit import HandModel
 from handfit.tracker import Tracker, TrackerConfig
@@ -147,25 +148,15 @@ def test_without_a_shared_frame_buffer_the_worker_gets_its_frames_by_the_socket(
     """Where memory files are missing (or a frame does not fit), frames are pickled as before:
     the same fit as fitting both hands here."""
     from handfit import tracker as tracker_module
-    from handfit.preprocess import Preprocessor
-    from vkeyboard.simulate import VirtualTypist
 
     monkeypatch.setattr(tracker_module._SharedFrame, "create", classmethod(lambda cls, nbytes: None))
-    typist = VirtualTypist(text="fj", seed=1, camera="front")
-    bg = typist.background_raw.astype(np.float32) * np.float32(typist.settings.depth_unit_m)
-    frames = [typist.depth_m(0)]          # (the first frame: both hands initialise)
-    tips = {}
-    for workers in (1, 2):
-        pre = Preprocessor()
-        tracker = Tracker(TrackerConfig(workers=workers))
-        try:
-            for depth in frames:
-                states = tracker.update(pre.process(depth, typist.K, bg), bg)
-            assert (tracker._remote is not None) == (workers == 2)
-            assert workers == 1 or tracker._remote.shared is None
-        finally:
-            tracker.close()
-        tips[workers] = np.stack([s.fingertips for s in states])
+
+    def by_the_socket(tracker, states, workers):
+        assert (tracker._remote is not None) == (workers == 2)
+        assert workers == 1 or tracker._remote.shared is None
+
+    # (the first frame: both hands initialise)
+    tips = fingertips_fitted_here_and_in_a_worker(1, check=by_the_socket)
     # (the same fit to rounding: the worker's BLAS may sum in another order)
     np.testing.assert_allclose(tips[1], tips[2], rtol=0, atol=1e-9)
 
