@@ -256,24 +256,26 @@ def shift_same_frame():
 
 
 def low_confidence():
-    s = Scene(22)
+    s = Scene(30)
     s.confidence[:10, RIGHT] = 0.2
     s.move(RIGHT, INDEX, 4, [0.4, 0.3, 12.0])
-    s.move(RIGHT, INDEX, 14, [0.5, 0.4, 12.0])
+    s.move(RIGHT, INDEX, 13, [0.5, 0.4, 12.0])
+    s.move(RIGHT, INDEX, 22, [0.5, 0.4, 12.0])
     return s.document("low_confidence", "A strike while the right hand is tracked with confidence 0.2 -> "
-                      "nothing; the same strike once confidence is back -> a press.",
-                      [(14, "KEY_J", "down"), (16, "KEY_J", "up")])
+                      "nothing; one 0.1 s after confidence is back (within regain_s: the fit is still "
+                      "catching up with the hand) -> nothing; the same strike 0.4 s after -> a press.",
+                      [(22, "KEY_J", "down"), (24, "KEY_J", "up")])
 
 
 def confidence_drop():
-    s = Scene(22, seed=6)
+    s = Scene(28, seed=6)
     s.confidence[8:10, RIGHT] = 0.1
     s.move(RIGHT, INDEX, 3, [8.0, 0.5] + s.noisy(0.5, 0.2, 8) + [12.0])
-    s.move(RIGHT, INDEX, 16, [0.5, 0.4, 12.0])
+    s.move(RIGHT, INDEX, 21, [0.5, 0.4, 12.0])
     return s.document("confidence_drop", "J held; the hand's confidence drops to 0.1 -> key-up at once; "
                       "confidence comes back while the finger is still down -> no new press; it must "
-                      "lift first, then strikes again.",
-                      [(4, "KEY_J", "down"), (8, "KEY_J", "up"), (16, "KEY_J", "down"), (18, "KEY_J", "up")])
+                      "lift first, then strikes again once confidence has been back for regain_s.",
+                      [(4, "KEY_J", "down"), (8, "KEY_J", "up"), (21, "KEY_J", "down"), (23, "KEY_J", "up")])
 
 
 def hysteresis():

@@ -49,7 +49,8 @@ One small state machine per finger (hand 0 = left, 1 = right; fingers 0..4 = thu
   auto-repeat works. `min_dwell_s` is the least time a key stays down: a lift sooner holds the
   key-up back to the first frame after it.
 - Confidence: no presses from a hand whose tracking confidence is below `min_confidence`, and
-  its held keys are released when it drops there.
+  its held keys are released when it drops there. Nor for `regain_s` after it is back: a fit
+  that was doubtful is still catching up with the hand.
 - Tracking glitches: a height that jumps by more than `max_height_jump_m` between two frames is
   ignored for that frame (the fitter snapping to a wrong finger for a frame is not a press).
 - Unseen fingertips: where the tracker reports a fingertip hidden (its `observed` below
@@ -155,6 +156,11 @@ class PressConfig:
     warmup_s: a hand that has just come into view (or been found again) types nothing for this
         long, its confidence ramping up (applied by the pipeline, which sees the tracks start):
         the fitter's fingers settle over a new track's first frames.
+    regain_s: a hand whose confidence has come back to min_confidence or above types nothing for
+        this long (its fingers must be seen lifted after it, as after low confidence): the fit was
+        doubtful and is catching up with the hand, typically one being lowered from high above
+        the desk, and its fingertips overshoot the desk one by one (0.3 s: nine frames at 30 fps;
+        on 60 s of the typist's idle hands this was every false press). 0 turns it off.
     lost_grace_s: a held key survives its fingertip being untracked this long (0.05 s: one missed
         frame at 30 fps); it is released at the first frame after.
     min_observed: a fingertip seen less than this (the tracker's 0..1 per finger) is unseen: its
@@ -190,6 +196,7 @@ class PressConfig:
     aim_s: float = 0.03
     lost_grace_s: float = 0.05
     warmup_s: float = 0.5
+    regain_s: float = 0.3
     min_observed: float = 0.5
     floor_drop_m: float = 0.008
     floor_speed_mps: float = 0.2
@@ -221,7 +228,7 @@ class PressConfig:
                 raise ValueError(f"{f.name} must be a finite number, got {value!r}")
             if value < 0 or (value == 0 and f.name not in ("min_dwell_s", "debounce_s", "min_confidence",
                                                             "min_down_velocity_mps", "lost_grace_s",
-                                                            "rest_window_s", "warmup_s", "min_observed",
+                                                            "rest_window_s", "warmup_s", "regain_s", "min_observed",
                                                             "sympathy_window_s", "aim_s", "floor_ref_m",
                                                             "floor_lower_max_m", "floor_raise_max_m")):
                 raise ValueError(f"{f.name} must be > 0, got {value!r}")
@@ -310,6 +317,9 @@ class PressDetector:
         # Per hand, the floor samples of its index..little fingers (see floor_borrow).
         self._hand_floor = [deque(maxlen=self.cfg.floor_window) for _ in range(N_HANDS)]
         self._resting = [False] * N_HANDS
+        # Per hand, since when its confidence has been at least min_confidence (inf: it is not
+        # now; -inf: it has been since the start).
+        self._confident_since = [-math.inf] * N_HANDS
         self._held: dict[str, int] = {}   # code -> number of fingers holding it
         self._last_t = -math.inf
         # Events held back behind a touch-down still being decided (_WAITING), so that
@@ -381,9 +391,15 @@ class PressDetector:
             contact = [kinds[f] == _TRACKED and heights[hand, f] < cfg.down_height_m for f in range(N_FINGERS)]
             lifted = [kinds[f] == _TRACKED and heights[hand, f] > cfg.up_height_m for f in range(N_FINGERS)]
 
-            # 3. A doubtful hand presses nothing and lets go of what it holds; every finger not
-            #    seen lifted must be seen lifted before it presses again.
+            # 3. A doubtful hand, or one confident again for less than regain_s, presses nothing
+            #    and lets go of what it holds; every finger not seen lifted must be seen lifted
+            #    before it presses again.
             if not confidence[hand] >= cfg.min_confidence:
+                self._confident_since[hand] = math.inf
+            elif self._confident_since[hand] == math.inf:
+                self._confident_since[hand] = t
+            if not (confidence[hand] >= cfg.min_confidence
+                    and t - self._confident_since[hand] >= cfg.regain_s - _TIME_EPS_S):
                 for f, finger in enumerate(fingers):
                     if finger.phase is Phase.DOWN:
                         self._release(finger, hand, f, t, ups)
