@@ -7,7 +7,10 @@ track both hands through the same frames. Printed per camera and solver: eq. 11 
 every pixel, fingertip error, ms per frame, iterations; then the speed ratio. A PNG like the
 paper's Figure 9 (residual against iterations, both solvers from the same start) is written.
 
-    python bench/fit.py [--frames 45] [--out bench/fit_convergence.png]
+    python bench/fit.py [--frames 45] [--seeds 3,4,5] [--out bench/fit_convergence.png]
+
+Several seeds, since one sequence can be much kinder than the next: with the MakeHuman skin
+from overhead, seed 3's fingertip error was half of seed 4's.
 """
 from __future__ import annotations
 
@@ -98,32 +101,49 @@ def plot(curves: dict, path: Path) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=45)
-    ap.add_argument("--seed", type=int, default=3)
+    ap.add_argument("--seeds", default="3,4,5",
+                    help="typist seeds, comma-separated (each a hand shape, camera placement and motion)")
     ap.add_argument("--out", default=str(REPO / "bench" / "fit_convergence.png"))
     args = ap.parse_args()
+    try:
+        seeds = [int(x) for x in args.seeds.split(",") if x.strip()]
+    except ValueError:
+        ap.error(f"--seeds must be integers separated by commas, got {args.seeds!r}")
+    if not seeds:
+        ap.error("--seeds names no seed")
     skin = str(MAKEHUMAN) if MAKEHUMAN.exists() else None
     print(f"skin of the data: {'MakeHuman (not the fitter’s)' if skin else 'our own (MakeHuman data absent)'}")
+    keys = ("residual_mm_mean", "fingertip_err_mm_mean", "fingertip_err_mm_p95", "ms_per_frame_median")
     ratios = []
     for camera in ("top", "front"):
-        seq, n = simulate(camera, args.seed, args.frames, skin)
-        res = {}
-        for solver in ("lm", "pmf"):
-            t = time.perf_counter()
-            res[solver] = run_solver(seq, n, solver)
-            r = res[solver]
-            print(f"{camera:5s} {solver:3s}: residual {r['residual_mm_mean']:.2f} mm, fingertip error "
-                  f"{r['fingertip_err_mm_mean']} mm mean / {r['fingertip_err_mm_p95']} p95, "
-                  f"{r['ms_per_frame_median']:.1f} ms/frame, {r['iterations_mean']:.1f} iterations/hand, "
-                  f"lost {r['lost_frames']}, scale {r['hand_scale']} ({time.perf_counter() - t:.0f} s)")
-        ratio = res["pmf"]["ms_per_frame_median"] / res["lm"]["ms_per_frame_median"]
+        per_seed = {"lm": [], "pmf": []}
+        for seed in seeds:
+            seq, n = simulate(camera, seed, args.frames, skin)
+            res = {}
+            for solver in ("lm", "pmf"):
+                t = time.perf_counter()
+                res[solver] = r = run_solver(seq, n, solver)
+                per_seed[solver].append([float(r[k]) for k in keys])
+                print(f"{camera:5s} seed {seed} {solver:3s}: residual {r['residual_mm_mean']:.2f} mm, fingertip error "
+                      f"{r['fingertip_err_mm_mean']} mm mean / {r['fingertip_err_mm_p95']} p95, "
+                      f"{r['ms_per_frame_median']:.1f} ms/frame, {r['iterations_mean']:.1f} iterations/hand, "
+                      f"lost {r['lost_frames']}, scale {r['hand_scale']} ({time.perf_counter() - t:.0f} s)")
+            if camera == "top" and seed == seeds[0]:
+                lm_curve, pmf_curve = convergence_curves(seq, frame=n // 2)
+                plot({"lm": lm_curve, "pmf": pmf_curve}, Path(args.out))
+                print(f"convergence (seed {seed}, frame {n // 2}): lm {lm_curve[-1][1]:.2f} mm after "
+                      f"{lm_curve[-1][0]} iterations, pmf {pmf_curve[-1][1]:.2f} mm after {pmf_curve[-1][0]}; "
+                      f"plot: {args.out}")
+        # Each seed's solvers ran on the same frames one after the other: the ratio of the means.
+        mean = {solver: np.mean(rows, axis=0) for solver, rows in per_seed.items()}
+        ratio = mean["pmf"][3] / mean["lm"][3]
         ratios.append(ratio)
-        print(f"{camera:5s} lm is {ratio:.1f}x faster per frame than pmf; residual lm "
-              f"{res['lm']['residual_mm_mean']:.2f} vs pmf {res['pmf']['residual_mm_mean']:.2f} mm")
-        if camera == "top":
-            lm_curve, pmf_curve = convergence_curves(seq, frame=n // 2)
-            plot({"lm": lm_curve, "pmf": pmf_curve}, Path(args.out))
-            print(f"convergence (frame {n // 2}): lm {lm_curve[-1][1]:.2f} mm after {lm_curve[-1][0]} iterations, "
-                  f"pmf {pmf_curve[-1][1]:.2f} mm after {pmf_curve[-1][0]}; plot: {args.out}")
+        for solver in ("lm", "pmf"):
+            m = mean[solver]
+            print(f"{camera:5s} {solver:3s} mean over seeds {args.seeds}: residual {m[0]:.2f} mm, fingertip error "
+                  f"{m[1]:.1f} mm mean / {m[2]:.1f} p95, {m[3]:.1f} ms/frame")
+        print(f"{camera:5s} lm is {ratio:.1f}x faster per frame than pmf; residual lm {mean['lm'][0]:.2f} vs "
+              f"pmf {mean['pmf'][0]:.2f} mm")
     print(f"speed ratio pmf/lm: {', '.join(f'{r:.1f}' for r in ratios)}")
 
 
