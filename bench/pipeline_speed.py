@@ -129,24 +129,19 @@ def run(camera: str, frames: int | None, cache: Path) -> dict:
     from_depth = fitdata.HandData.__dict__["from_depth"].__func__
     from_mask = fitdata.Silhouette.__dict__["from_mask"].__func__
 
-    def timed_from_depth(cls, *a, **k):
-        t0, c0 = time.perf_counter(), time.thread_time()
-        try:
-            return from_depth(cls, *a, **k)
-        finally:
-            data_total[0] += time.perf_counter() - t0
-            data_total[1] += time.thread_time() - c0
+    def timed(method):
+        """The classmethod's function, its wall and CPU time added to data_total."""
+        def wrapper(cls, *a, **k):
+            t0, c0 = time.perf_counter(), time.thread_time()
+            try:
+                return method(cls, *a, **k)
+            finally:
+                data_total[0] += time.perf_counter() - t0
+                data_total[1] += time.thread_time() - c0
+        return classmethod(wrapper)
 
-    def timed_from_mask(cls, *a, **k):
-        t0, c0 = time.perf_counter(), time.thread_time()
-        try:
-            return from_mask(cls, *a, **k)
-        finally:
-            data_total[0] += time.perf_counter() - t0
-            data_total[1] += time.thread_time() - c0
-
-    fitdata.HandData.from_depth = classmethod(timed_from_depth)
-    fitdata.Silhouette.from_mask = classmethod(timed_from_mask)
+    fitdata.HandData.from_depth = timed(from_depth)
+    fitdata.Silhouette.from_mask = timed(from_mask)
 
     tips = np.full((n, 2, 5, 3), np.nan)
     conf = np.zeros((n, 2))
