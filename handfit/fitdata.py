@@ -15,6 +15,8 @@ import cv2
 import numpy as np
 from scipy.spatial import cKDTree
 
+from . import kernels
+
 
 def pixels_of(X: np.ndarray, K: np.ndarray) -> np.ndarray:
     """(n, 3) camera-frame points -> (n, 2) pixel coordinates (u, v); depths clamped to >= 1 mm
@@ -62,33 +64,12 @@ class Silhouette:
     def lookup(self, uv: np.ndarray, gradient: bool = True):
         """(n, 2) pixel coordinates -> distance (n,) and gradient (n, 2), pixels (gradient=False:
         the distance alone, and None)."""
-        h, w = self.dist.shape
-        u = uv[:, 0] - self.u0
-        v = uv[:, 1] - self.v0
-        # (np.minimum / np.maximum: np.clip's result on integers, without its overhead)
-        ui = np.minimum(np.maximum(np.rint(u).astype(np.int64), 0), w - 1)
-        vi = np.minimum(np.maximum(np.rint(v).astype(np.int64), 0), h - 1)
-        flat = vi * w + ui                   # one index for the three images
-        d = self.dist.ravel()[flat].astype(np.float64)
-        g = np.stack([self.gu.ravel()[flat], self.gv.ravel()[flat]], axis=1).astype(np.float64) if gradient else None
-        # beyond the window: add the distance to the window (the gradient points outwards there)
-        du = np.maximum(np.maximum(-u, u - (w - 1)), 0.0)
-        dv = np.maximum(np.maximum(-v, v - (h - 1)), 0.0)
-        out = (du > 0) | (dv > 0)
-        if out.any():
-            d[out] += np.hypot(du[out], dv[out])
-            if gradient:
-                g[out, 0] = np.sign(u[out] - (w - 1) / 2) * (du[out] > 0)
-                g[out, 1] = np.sign(v[out] - (h - 1) / 2) * (dv[out] > 0)
-        # Beyond the image's border the camera saw nothing either way (a wrist leaving the top
-        # of the picture): no silhouette there.
+        uv = np.ascontiguousarray(uv, dtype=np.float64)
+        d = np.empty(len(uv))
+        g = np.empty((len(uv), 2)) if gradient else np.empty((0, 2))
         H, W = self.image_size
-        if H and W:
-            off = (uv[:, 0] < 0) | (uv[:, 0] > W - 1) | (uv[:, 1] < 0) | (uv[:, 1] > H - 1)
-            d[off] = 0.0
-            if gradient:
-                g[off] = 0.0
-        return d, g
+        kernels.silhouette_lookup(self.dist, self.gu, self.gv, self.u0, self.v0, H, W, uv, gradient, d, g)
+        return d, (g if gradient else None)
 
 
 @dataclass
@@ -279,19 +260,8 @@ def visible_vertices(V: np.ndarray, N: np.ndarray, K: np.ndarray, cell_px: float
 
 
 def _visible(V, nx, dist, K, cell_px, tolerance_m, min_facing) -> np.ndarray:
-    facing = np.flatnonzero(nx < -min_facing * dist)
-    P = V.take(facing, axis=0)
-    z = P[:, 2]
-    ok = z > 1e-3
-    if not ok.all():         # (a hand in front of the camera: hardly ever, so skip the copies)
-        facing, P, z = facing[ok], P[ok], z[ok]
-    u = (K[0, 0] * P[:, 0] / z + K[0, 2]) / cell_px
-    v = (K[1, 1] * P[:, 1] / z + K[1, 2]) / cell_px
-    cu = np.floor(u).astype(np.int64)
-    cv = np.floor(v).astype(np.int64)
-    cu -= cu.min()
-    cv -= cv.min()
-    key = cv * (cu.max() + 1) + cu
-    zmin = np.full(key.max() + 1, np.inf)
-    np.minimum.at(zmin, key, z)
-    return facing[z <= zmin[key] + tolerance_m]
+    seen = np.empty(len(V), dtype=bool)
+    kernels.visible_mask(np.ascontiguousarray(V, dtype=np.float64), np.ascontiguousarray(nx, dtype=np.float64),
+                         np.ascontiguousarray(dist, dtype=np.float64), float(K[0, 0]), float(K[1, 1]),
+                         float(K[0, 2]), float(K[1, 2]), float(cell_px), float(tolerance_m), float(min_facing), seen)
+    return np.flatnonzero(seen)

@@ -26,8 +26,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from .fitdata import HandData, pixels_of, visible_vertices
-from .mesh import (distance_to_triangles, face_centroids, face_normals, incident_faces, nearest_incident_face,
-                   vertex_normals)
+from .mesh import incident_faces, nearest_facets, vertex_normals
 from .model import HandModel
 
 # Neighbouring fingers: their PIP, DIP and tip centres must stay a finger's width apart.
@@ -199,7 +198,7 @@ class LMSolver:
             V1 = m._skin(posed)             # the model's cached skin: read only
             V = scaled(V1, q, s) if V_next is None else V_next
             V_next = None
-            N = vertex_normals(V1, m.faces, m._incidence)
+            N = vertex_normals(V1, m.faces)
             # vis: not hidden, facing the camera at least a little (grazing included): every
             # measurement has its partner among these. The model->data pairs use the subset that
             # faces the camera clearly (`strict`), since a sensor loses grazing surface.
@@ -286,11 +285,7 @@ class LMSolver:
             n1 = int(ok1.sum())
             d_surf = d2[ok2]
             if len(pd):
-                face = nearest_incident_face(P_d, idx[n1:], face_centroids(V, m.faces), self._incident)
-                tri = V.take(m.faces.take(face, axis=0), axis=0)                # (n, 3, 3)
-                fn = face_normals(tri)
-                nrm[n1:] = fn / np.maximum(np.linalg.norm(fn, axis=1, keepdims=True), 1e-12)
-                d_surf = distance_to_triangles(P_d, tri[:, 0], tri[:, 1], tri[:, 2])
+                _, nrm[n1:], d_surf = nearest_facets(P_d, idx[n1:], V, m.faces, self._incident)
             d2m_tw = np.where(d_surf < c.d2m_plane_max_m, c.d2m_tangent_weight, 1.0)
             # A pair's residual is M d / sigma_m, d = model point - measurement, with
             # M = sqrt(t) I + (1 - sqrt(t)) n n^T (t: its tangent weight, n: its unit normal), so

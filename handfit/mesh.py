@@ -6,6 +6,8 @@ from collections import deque
 import numpy as np
 import scipy.sparse as sp
 
+from . import kernels
+
 
 def edges_of(faces: np.ndarray) -> np.ndarray:
     """Directed edges of polygons. faces: (F, k) int. Returns (F*k, 2) int, (a, b) per face side."""
@@ -56,58 +58,17 @@ def signed_volume(vertices: np.ndarray, triangles: np.ndarray) -> float:
     return float(np.einsum("ij,ij->i", a, np.cross(b, c)).sum() / 6.0)
 
 
-def vertex_face_matrix(n_vertices: int, triangles: np.ndarray) -> sp.csr_matrix:
-    """(V, F) sparse incidence: summing face normals into vertex normals is one product."""
-    rows = triangles.reshape(-1)
-    cols = np.repeat(np.arange(len(triangles)), 3)
-    return sp.csr_matrix((np.ones(len(rows)), (rows, cols)), shape=(n_vertices, len(triangles)))
-
-
-def vertex_normals(vertices: np.ndarray, triangles: np.ndarray, incidence: sp.csr_matrix | None = None) -> np.ndarray:
-    """Area-weighted unit vertex normals. vertices (V, 3), triangles (F, 3). Returns (V, 3)."""
-    # Face normals, twice the area long (area weighting for free); each coordinate computed on
-    # its own contiguous row (the same arithmetic as np.cross, several times quicker).
-    (ax, ay, az), (bx, by, bz), (cx, cy, cz) = _corner_coordinates(vertices, triangles)
-    e1x, e1y, e1z = bx - ax, by - ay, bz - az
-    e2x, e2y, e2z = cx - ax, cy - ay, cz - az
-    fn = np.stack([e1y * e2z - e1z * e2y, e1z * e2x - e1x * e2z, e1x * e2y - e1y * e2x], axis=1)
-    if incidence is None:
-        incidence = vertex_face_matrix(len(vertices), triangles)
-    n = incidence @ fn
-    length = np.sqrt(n[:, 0] * n[:, 0] + n[:, 1] * n[:, 1] + n[:, 2] * n[:, 2])
-    return n / np.maximum(length, 1e-12)[:, None]
-
-
-def face_centroids(vertices: np.ndarray, triangles: np.ndarray) -> np.ndarray:
-    """(F, 3) the mean of each triangle's corners. vertices (V, 3), triangles (F, 3)."""
-    (ax, ay, az), (bx, by, bz), (cx, cy, cz) = _corner_coordinates(vertices, triangles)
-    return np.stack([(ax + bx + cx) / 3.0, (ay + by + cy) / 3.0, (az + bz + cz) / 3.0], axis=1)
-
-
-def _corner_coordinates(vertices: np.ndarray, triangles: np.ndarray):
-    """((x, y, z) of corner 0, of corner 1, of corner 2), each (F,) contiguous."""
-    coords = np.ascontiguousarray(vertices.T)
-    corners = np.ascontiguousarray(triangles.T)
-    # (np.take: the same elements as fancy indexing, quicker)
-    return [[coords[k].take(corners[i]) for k in range(3)] for i in range(3)]
-
-
-def face_normals(corners: np.ndarray) -> np.ndarray:
-    """(F, 3) (b - a) x (c - a) of triangles given by their corners (F, 3, 3): outward for
-    counter-clockwise corners, twice the area long. The cross product written out: the same
-    arithmetic as np.cross, without its overhead on small trailing axes."""
-    a = corners[:, 0]
-    e1 = corners[:, 1] - a
-    e2 = corners[:, 2] - a
-    fn = np.empty_like(e1)
-    fn[:, 0] = e1[:, 1] * e2[:, 2] - e1[:, 2] * e2[:, 1]
-    fn[:, 1] = e1[:, 2] * e2[:, 0] - e1[:, 0] * e2[:, 2]
-    fn[:, 2] = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
-    return fn
+def vertex_normals(vertices: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    """Area-weighted unit vertex normals. vertices (V, 3), triangles (F, 3) counter-clockwise
+    seen from outside. Returns (V, 3)."""
+    V = np.ascontiguousarray(vertices, dtype=np.float64)
+    out = np.empty_like(V)
+    kernels.vertex_normals(V, np.ascontiguousarray(triangles, dtype=np.int64), out)
+    return out
 
 
 def incident_faces(n_vertices: int, triangles: np.ndarray) -> np.ndarray:
-    """(V, max degree) int: the faces around each vertex, padded with -1."""
+    """(V, max degree) int: the faces around each vertex, padded with -1 (at the end of a row)."""
     order = np.argsort(triangles.reshape(-1), kind="stable")
     owners = np.repeat(np.arange(len(triangles)), 3)[order]
     counts = np.bincount(triangles.reshape(-1), minlength=n_vertices)
@@ -118,33 +79,24 @@ def incident_faces(n_vertices: int, triangles: np.ndarray) -> np.ndarray:
     return out
 
 
-def nearest_incident_face(points: np.ndarray, vertex: np.ndarray, centroids: np.ndarray,
-                          incident: np.ndarray) -> np.ndarray:
-    """For points (n, 3) each paired with a mesh vertex (n,), the face around that vertex whose
-    centroid (centroids: (F, 3)) is nearest the point, (n,) int: the facet the point lies on, for
-    a point near a flat-shaded surface. incident: `incident_faces` of the mesh."""
-    cand = incident.take(vertex, axis=0)                                 # (n, deg)
-    diff = centroids.take(np.maximum(cand, 0), axis=0) - points[:, None]  # (n, deg, 3)
-    d = np.einsum("ndk,ndk->nd", diff, diff)
-    d[cand < 0] = np.inf
-    return cand[np.arange(len(cand)), np.argmin(d, axis=1)]
+def nearest_facets(points: np.ndarray, vertex: np.ndarray, vertices: np.ndarray, triangles: np.ndarray,
+                   incident: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The facet a point near a flat-shaded surface lies on, found from a mesh vertex near it.
 
-
-def distance_to_triangles(points: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
-    """Distance (n,) from points (n, 3) to triangles (a, b, c each (n, 3)), approximately: the
-    point's projection onto the triangle's plane with its barycentric coordinates clipped to the
-    triangle (exact inside it, a little long near a corner)."""
-    e1, e2, w = b - a, c - a, points - a
-    d11, d12, d22 = (np.einsum("ij,ij->i", x, y) for x, y in ((e1, e1), (e1, e2), (e2, e2)))
-    w1, w2 = np.einsum("ij,ij->i", w, e1), np.einsum("ij,ij->i", w, e2)
-    det = np.maximum(d11 * d22 - d12 * d12, 1e-30)
-    s = np.clip((d22 * w1 - d12 * w2) / det, 0.0, 1.0)
-    t = np.clip((d11 * w2 - d12 * w1) / det, 0.0, 1.0)
-    over = s + t > 1.0
-    s[over], t[over] = s[over] / (s[over] + t[over]), t[over] / (s[over] + t[over])
-    off = w - s[:, None] * e1 - t[:, None] * e2
-    x, y, z = off.T
-    return np.sqrt(x * x + y * y + z * z)        # np.linalg.norm(off, axis=1), quicker
+    points: (n, 3), each paired with a mesh vertex (n,) int; vertices: (V, 3); triangles: (F, 3);
+    incident: `incident_faces` of the mesh. Among the faces around the paired vertex, the one
+    whose centroid is nearest the point. Returns (face (n,) int, its unit normal (n, 3), the
+    point's distance to it (n,)); the distance is that of the point's projection onto the
+    facet's plane with its barycentric coordinates clipped to the triangle (exact inside it, a
+    little long near a corner).
+    """
+    n = len(points)
+    face, normal, dist = np.empty(n, dtype=np.int64), np.empty((n, 3)), np.empty(n)
+    if n:
+        kernels.nearest_facets(np.ascontiguousarray(points, dtype=np.float64), np.asarray(vertex, dtype=np.int64),
+                               np.ascontiguousarray(vertices, dtype=np.float64),
+                               np.ascontiguousarray(triangles, dtype=np.int64), incident, face, normal, dist)
+    return face, normal, dist
 
 
 def catmull_clark(quads: np.ndarray, n_vertices: int) -> tuple[sp.csr_matrix, np.ndarray]:

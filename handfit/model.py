@@ -13,17 +13,14 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-import scipy.sparse as sp
 
 from .anatomy import FINGERS, HandShape, default_anatomy
-from .mesh import vertex_face_matrix, vertex_normals
+from . import kernels
+from .mesh import vertex_normals
 from .skeleton import BONE_NAMES, DOF_NAMES, LIMITS, N_BONES, N_DOF, Pose, Skeleton
 from .skin import build_skin
 
 SIDES = ("right", "left")
-# The cross product's index pairs: coordinate k of a x b is a_i b_j - a_j b_i, (i, j) = (I[k], J[k]).
-_CROSS_I = np.array([1, 2, 0])
-_CROSS_J = np.array([2, 0, 1])
 
 
 @dataclass
@@ -52,26 +49,20 @@ class HandModel:
         mirror = np.array([-1.0, 1.0, 1.0]) if side == "left" else np.ones(3)
         # Rest skin in the palm frame (= world at the rest pose); a left hand is reflected and its
         # triangles reversed so that they still face outwards.
-        self.rest_vertices = skin.vertices * mirror
+        self.rest_vertices = np.ascontiguousarray(skin.vertices * mirror, dtype=np.float64)
         self.faces = skin.triangles if side == "right" else skin.triangles[:, ::-1].copy()
-        self.bone_index = skin.bone_index
-        self.bone_weight = skin.bone_weight
+        # (contiguous int64 / float64: the compiled skinning loops take them as they are)
+        self.bone_index = np.ascontiguousarray(skin.bone_index, dtype=np.int64)
+        self.bone_weight = np.ascontiguousarray(skin.bone_weight, dtype=np.float64)
         self.fingertip_index = skin.fingertip_index
         self.region = skin.region
-        self._rest_h = np.concatenate([self.rest_vertices, np.ones((len(self.rest_vertices), 1))], axis=1)
         rest_pose = self.skeleton.forward(self.rest_pose())
         self._rest_inv = np.linalg.inv(rest_pose.bone2world)
-        self._incidence = vertex_face_matrix(len(self.rest_vertices), self.faces)
         # Per vertex and DOF, the weight of its bones that move with the DOF: (V, 30, 4) and (V, 30).
         dep = self.bone_weight[:, :, None] * self.skeleton.depends[self.bone_index]
         self._dep_t_revolute = np.ascontiguousarray(dep[:, :, 3:])   # (V, 4, 27): DOFs 3-29
         self._dep_sum = dep.sum(axis=1)
-        # The skinning weights as a sparse (V, 20) matrix, each row's entries in the order of the
-        # vertex's four bones: blending every vertex's transform is then one sparse product, with
-        # the same sums in the same order as the per-vertex blend in `points`.
-        n_v = len(self.rest_vertices)
-        self._weights = sp.csr_matrix((self.bone_weight.reshape(-1), self.bone_index.reshape(-1),
-                                       np.arange(0, 4 * n_v + 1, 4)), shape=(n_v, N_BONES))
+        self._all = np.arange(len(self.rest_vertices))
         self._cache: _Posed | None = None
         # `_fill_jacobian` relies on the DOF order: three translations, then rotations.
         assert not self.skeleton._is_rev_dof()[:3].any() and self.skeleton._is_rev_dof()[3:].all()
@@ -187,7 +178,7 @@ class HandModel:
         """Skinned positions of the vertices idx (eq. 1). Returns (n, 3) metres, world frame.
 
         1. G_i = M_i M_i0^-1 for every bone (the pose's transform relative to the rest pose);
-        2. v = sum_i w_i G_i v0 over the vertex's (at most four) bones.
+        2. v = sum_i w_i G_i v0 over the vertex's (at most four) bones (`kernels.skin`).
         """
         posed = self._posed(q)
         if idx is None:
@@ -195,17 +186,16 @@ class HandModel:
         idx = self._check_idx(idx)
         if posed.V is not None:             # the whole skin is known at this pose already
             return posed.V.take(idx, axis=0)
-        # Blend the transforms first (one 3x4 per vertex), then apply: cheaper than four points.
-        G = np.einsum("nk,nkij->nij", self.bone_weight.take(idx, axis=0),
-                      posed.G34.take(self.bone_index.take(idx, axis=0), axis=0))
-        return np.einsum("nij,nj->ni", G, self._rest_h.take(idx, axis=0))
+        out = np.empty((len(idx), 3))
+        kernels.skin(posed.G34, self.bone_index, self.bone_weight, self.rest_vertices, idx.astype(np.int64), out)
+        return out
 
     def _skin(self, posed: _Posed) -> np.ndarray:
         """(V, 3) the whole skin at a posed cache entry (kept there; callers must not modify it).
-        The same arithmetic as `points`, the blend as one sparse product."""
+        Eq. 1 as `points`, one compiled loop over the vertices."""
         if posed.V is None:
-            G = (self._weights @ posed.G34.reshape(N_BONES, 12)).reshape(-1, 3, 4)
-            posed.V = np.einsum("nij,nj->ni", G, self._rest_h)
+            posed.V = np.empty((len(self.rest_vertices), 3))
+            kernels.skin(posed.G34, self.bone_index, self.bone_weight, self.rest_vertices, self._all, posed.V)
         return posed.V
 
     def vertices(self, q) -> np.ndarray:
@@ -214,7 +204,7 @@ class HandModel:
 
     def normals(self, q) -> np.ndarray:
         """(V, 3) unit outward vertex normals at pose q."""
-        return vertex_normals(self.vertices(q), self.faces, self._incidence)
+        return vertex_normals(self.vertices(q), self.faces)
 
     def fingertips(self, q) -> np.ndarray:
         """(5, 3) the fingertip pad points (where a finger touches a key), thumb to little."""
@@ -276,26 +266,6 @@ class HandModel:
         """`jacobian` into J (n, 3, 30) (a view will do), its revolute columns times `scale` if
         given (the hand scaled about its wrist). idx unchecked: for the solvers' inner loops."""
         pose = posed.pose
-        # Steps 1 and 3 with the coordinate axis before the DOF axis ((n, 3, 30) rather than
-        # (n, 30, 3)): the same products, on rows long enough for numpy to be quick. np.take:
-        # the same rows as fancy indexing, several times quicker.
-        xt = np.einsum("nkij,nj->nik", posed.G34.take(self.bone_index.take(idx, axis=0), axis=0),
-                       self._rest_h.take(idx, axis=0))                             # (n, 3, 4)
-        W = self._dep_sum.take(idx, axis=0)                                        # (n, 30)
-        # The three translations (prismatic, DOFs 0-2: W_j omega_j) first, then the revolute
-        # DOFs 3-29, whose S alone is needed.
-        a = pose.axes
-        J[:, :, :3] = W[:, None, :3] * a[:3].T[None]
-        S = xt @ self._dep_t_revolute.take(idx, axis=0)                            # (n, 3, 27)
-        rel = W[:, None, 3:] * np.ascontiguousarray(pose.origins[3:].T)[None]
-        np.subtract(S, rel, out=rel)           # S - W o, without another temporary
-        ar = a[3:]
-        # omega x rel, written out (np.cross is several times slower on small trailing axes), its
-        # three coordinates at once: coordinate k is omega_i rel_j - omega_j rel_i for (i, j) the
-        # k-th of (1, 2), (2, 0), (0, 1).
-        cross = ar.take(_CROSS_I, axis=1).T[None] * rel.take(_CROSS_J, axis=1)
-        cross -= ar.take(_CROSS_J, axis=1).T[None] * rel.take(_CROSS_I, axis=1)
-        if scale is None:
-            J[:, :, 3:] = cross
-        else:
-            np.multiply(cross, scale, out=J[:, :, 3:])
+        kernels.fill_jacobian(posed.G34, self.bone_index, self.rest_vertices, self._dep_sum, self._dep_t_revolute,
+                              pose.axes, pose.origins, np.asarray(idx, dtype=np.int64),
+                              1.0 if scale is None else float(scale), J)

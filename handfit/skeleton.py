@@ -20,6 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import kernels
 from .anatomy import LONG_FINGERS, HandAnatomy
 from .kinematics import PRISMATIC, REVOLUTE, DHJoint, dh_from_axes
 
@@ -228,6 +229,16 @@ class Skeleton:
         const = np.zeros((len(self._alpha), 16))
         const[:, 9], const[:, 10], const[:, 15] = self._sin_alpha, self._cos_alpha, 1.0
         self._dh_constant = const
+        palm = self.chains[0]
+        as_int = lambda *rows: np.ascontiguousarray(np.array(rows, dtype=np.int64))
+        # `kernels.forward_kinematics`' arguments before q, contiguous and typed once
+        self._fk_args = (
+            self._dof_of_joint.astype(np.int64), self._theta0.astype(np.float64), self._d0.astype(np.float64),
+            self._a.astype(np.float64), self._cos_alpha, self._sin_alpha, self._is_rev.copy(),
+            np.ascontiguousarray(palm.mount, dtype=np.float64), len(palm.dofs),
+            np.ascontiguousarray(self.palm_tool @ self.S), np.ascontiguousarray(self._mounts, dtype=np.float64),
+            np.ascontiguousarray(self._step_t, dtype=np.int64), as_int(*self._finger_dof), as_int(*self._finger_bone),
+            as_int(*self._finger_point), -1.0 if self.mirror else 1.0)
 
     # -- forward kinematics --------------------------------------------------------------------
     def forward(self, q: np.ndarray) -> "Pose":
@@ -236,51 +247,12 @@ class Skeleton:
         Returns a Pose with bone2world (20, 4, 4), the world axis and origin of every DOF
         (30, 3) each, and named joint positions.
         """
-        q = np.asarray(q, dtype=float)
-        # 1. every joint's D-H transform at once (eq. 2; dh_matrices' arithmetic, with the
-        # constant alpha terms computed once), and an identity after them.
-        qj = q.take(self._dof_of_joint)
-        theta = self._theta0 + np.where(self._is_rev, qj, 0.0)
-        d = self._d0 + np.where(self._is_rev, 0.0, qj)
-        ct, st = np.cos(theta), np.sin(theta)
-        ca, sa, a = self._cos_alpha, self._sin_alpha, self._a
-        T = np.empty((len(qj) + 1, 16))
-        T[:-1] = self._dh_constant
-        T[:-1, 0], T[:-1, 1], T[:-1, 2], T[:-1, 3] = ct, -st * ca, st * sa, a * ct
-        T[:-1, 4], T[:-1, 5], T[:-1, 6], T[:-1, 7] = st, ct * ca, -ct * sa, a * st
-        T[:-1, 11] = d
-        T[-1] = np.eye(4).reshape(-1)
-        T = T.reshape(-1, 4, 4)
+        q = np.ascontiguousarray(q, dtype=np.float64)
         bones = np.empty((N_BONES, 4, 4))
         axes = np.empty((N_DOF, 3))
         origins = np.empty((N_DOF, 3))
-        # 2. the palm chain in the world; then the palm's base frame (with the mirror for a left hand).
-        palm = self.chains[0]
-        F = palm.mount
-        for k, d in enumerate(palm.dofs):
-            axes[d], origins[d] = F[:3, 2], F[:3, 3]
-            F = F @ T[k]
-        palm2world = F @ self.palm_tool @ self.S
-        bones[0] = palm2world
-        # 3. the five finger chains from the palm's base frame, side by side: frames[k, c] is
-        # chain c's D-H frame k.
-        n_steps = len(self._step_t)
-        frames = np.empty((n_steps + 1, len(self._mounts), 4, 4))
-        frames[0] = palm2world @ self._mounts
-        steps = T[self._step_t]                     # (steps, chains, 4, 4)
-        for j in range(n_steps):
-            frames[j + 1] = frames[j] @ steps[j]
-        # A reflected frame turns rotations the other way: dx/dq = -z x (x - o) for the left hand.
-        sign = -1.0 if self.mirror else 1.0
-        di, dk, dc = self._finger_dof
-        axes[di] = sign * frames[dk, dc, :3, 2]
-        origins[di] = frames[dk, dc, :3, 3]
-        bi, bk, bc = self._finger_bone
-        bones[bi] = frames[bk, bc]
-        pk, pc = self._finger_point
         P = np.empty((len(self._point_names), 3))
-        P[0] = palm2world[:3, 3]
-        P[1:] = frames[pk, pc, :3, 3]
+        kernels.forward_kinematics(q, *self._fk_args, bones, axes, origins, P)
         return Pose(bone2world=bones, axes=axes, origins=origins, is_revolute=self._is_rev_dofs.copy(),
                     point_array=P, point_names=self._point_names)
 

@@ -255,7 +255,7 @@ class HandTrack:
         m = self.model
         V1 = m.vertices(q)
         V = scaled(V1, q, self.scale)
-        vis = visible_vertices(V, vertex_normals(V1, m.faces, m._incidence), K)
+        vis = visible_vertices(V, vertex_normals(V1, m.faces), K)
         if len(vis) < 20:
             return 0.0
         d1, _ = data.tree.query(V[vis])
@@ -318,7 +318,7 @@ class HandTrack:
         m = self.model
         V1 = m._skin(m._posed(q))           # the model's cached skin: read only
         V = scaled(V1, q, scale)
-        vis = visible_vertices(V, vertex_normals(V1, m.faces, m._incidence), K)
+        vis = visible_vertices(V, vertex_normals(V1, m.faces), K)
         if len(vis) < 20:
             return float("inf")
         Vv = V.take(vis, axis=0)

@@ -6,7 +6,7 @@ import pytest
 
 from handfit import HandModel, HandShape
 from handfit.kinematics import dh_matrices
-from handfit.mesh import (distance_to_triangles, incident_faces, is_closed_oriented, nearest_incident_face,
+from handfit.mesh import (incident_faces, is_closed_oriented, nearest_facets,
                           signed_volume)
 
 
@@ -227,14 +227,19 @@ def test_incident_faces_and_the_facet_a_surface_point_lies_on(right):
     tri = V[right.faces[faces]]
     P = np.einsum("nk,nkj->nj", b, tri)
     corner = right.faces[faces, np.argmax(b, axis=1)]
-    found = nearest_incident_face(P, corner, V[right.faces].mean(axis=1), inc)
+    found, normal, dist = nearest_facets(P, corner, V, right.faces, inc)
     assert np.mean(found == faces) > 0.9
-    assert np.allclose(distance_to_triangles(P, *tri.transpose(1, 0, 2)), 0.0, atol=1e-12)
+    hit = found == faces
+    assert np.allclose(dist[hit], 0.0, atol=1e-12)
+    fn = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    assert np.allclose(normal[hit], (fn / np.linalg.norm(fn, axis=1, keepdims=True))[hit])
     # off the surface: the distance along the normal inside, to the nearest edge or corner outside
-    a, bb, c = np.array([[0.0, 0, 0]]), np.array([[1.0, 0, 0]]), np.array([[0.0, 1, 0]])
-    assert distance_to_triangles(np.array([[0.2, 0.2, 0.5]]), a, bb, c) == pytest.approx([0.5])
-    assert distance_to_triangles(np.array([[2.0, 0.0, 0.0]]), a, bb, c) == pytest.approx([1.0])
-    assert distance_to_triangles(np.array([[-1.0, -1.0, 0.0]]), a, bb, c) == pytest.approx([np.sqrt(2)])
+    one = np.array([[0.0, 0, 0], [1.0, 0, 0], [0.0, 1, 0]])
+    P = np.array([[0.2, 0.2, 0.5], [2.0, 0.0, 0.0], [-1.0, -1.0, 0.0]])
+    found, normal, dist = nearest_facets(P, np.zeros(3, int), one, np.array([[0, 1, 2]]), np.array([[0], [0], [0]]))
+    assert found.tolist() == [0, 0, 0]
+    assert np.allclose(normal, [0.0, 0.0, 1.0])
+    assert dist == pytest.approx([0.5, 1.0, np.sqrt(2)])
 
 
 def test_skin_cached_per_pose_is_the_same_whatever_the_call_order_and_safe_to_modify():

@@ -1,0 +1,315 @@
+"""Compiled inner loops (numba) of the model and the LM solver's iterations.
+
+Each of these runs several times per LM iteration, on a few hundred to a thousand rows. Written
+with numpy, each was a dozen array operations whose fixed cost (a few microseconds apiece) outweighed
+the arithmetic; as one compiled loop each does its arithmetic once, without temporaries. The
+numpy-level functions that call them (`HandModel._skin`, `mesh.vertex_normals`, ...) keep their
+signatures and validation; these take trusted, contiguous arrays and write into `out` arrays.
+
+Compiled on first use and cached on disk next to this file (numba's `cache=True`), so only the
+first process after an install pays for the compilation (a few seconds).
+
+Units as everywhere in handfit: metres, camera or world frame as the caller's arrays are.
+"""
+from __future__ import annotations
+
+import numba as nb
+import numpy as np
+
+# error_model="numpy": a division by zero gives inf/nan as numpy does, with no exception check
+# in the loop; cache=True: compiled once per install, not per process.
+_jit = nb.njit(cache=True, nogil=True, error_model="numpy")
+
+
+@_jit
+def skin(G34, bone_index, bone_weight, rest, idx, out):
+    """Linear blend skinning (eq. 1) of the rest vertices idx.
+
+    G34: (B, 3, 4) each bone's M_i M_i0^-1, top three rows; bone_index, bone_weight: (V, 4);
+    rest: (V, 3) rest positions; idx: (n,) vertices. out: (n, 3), written:
+    sum_k w_k G_k [v0; 1].
+    """
+    for r in range(idx.shape[0]):
+        v = idx[r]
+        x, y, z = rest[v, 0], rest[v, 1], rest[v, 2]
+        ox = oy = oz = 0.0
+        for k in range(bone_index.shape[1]):
+            w = bone_weight[v, k]
+            if w == 0.0:
+                continue
+            g = G34[bone_index[v, k]]
+            ox += w * (g[0, 0] * x + g[0, 1] * y + g[0, 2] * z + g[0, 3])
+            oy += w * (g[1, 0] * x + g[1, 1] * y + g[1, 2] * z + g[1, 3])
+            oz += w * (g[2, 0] * x + g[2, 1] * y + g[2, 2] * z + g[2, 3])
+        out[r, 0], out[r, 1], out[r, 2] = ox, oy, oz
+
+
+@_jit
+def fill_jacobian(G34, bone_index, rest, dep_sum, dep_revolute, axes, origins, idx, scale, J):
+    """The model Jacobian (eq. 5) at the vertices idx, into J.
+
+    G34: (B, 3, 4); bone_index: (V, 4); rest: (V, 3); dep_sum: (V, 30) W_j, the weight of a
+    vertex's bones that move with DOF j; dep_revolute: (V, 4, 27) D_kj for the revolute DOFs 3-29;
+    axes, origins: (30, 3) world axis and a point on it per DOF; idx: (n,) vertices; scale: factor
+    of the revolute columns (the hand scaled about its wrist: 1.0 for the plain model).
+    J: (n, 3, >=30) float64, columns 0-29 written:
+    1. x_k = G_k [v0; 1] for the vertex's four bones;
+    2. translations (DOFs 0-2): W_j omega_j;
+    3. rotations: omega_j x (S_j - W_j o_j), S_j = sum_k D_kj x_k.
+    """
+    nb_ = bone_index.shape[1]
+    xk = np.empty((nb_, 3))
+    for r in range(idx.shape[0]):
+        v = idx[r]
+        x, y, z = rest[v, 0], rest[v, 1], rest[v, 2]
+        for k in range(nb_):            # 1.
+            g = G34[bone_index[v, k]]
+            xk[k, 0] = g[0, 0] * x + g[0, 1] * y + g[0, 2] * z + g[0, 3]
+            xk[k, 1] = g[1, 0] * x + g[1, 1] * y + g[1, 2] * z + g[1, 3]
+            xk[k, 2] = g[2, 0] * x + g[2, 1] * y + g[2, 2] * z + g[2, 3]
+        for j in range(3):              # 2.
+            w = dep_sum[v, j]
+            J[r, 0, j] = w * axes[j, 0]
+            J[r, 1, j] = w * axes[j, 1]
+            J[r, 2, j] = w * axes[j, 2]
+        for jj in range(dep_revolute.shape[2]):     # 3.
+            j = jj + 3
+            w = dep_sum[v, j]
+            if w == 0.0:
+                J[r, 0, j] = 0.0
+                J[r, 1, j] = 0.0
+                J[r, 2, j] = 0.0
+                continue
+            sx = sy = sz = 0.0
+            for k in range(nb_):
+                d = dep_revolute[v, k, jj]
+                sx += d * xk[k, 0]
+                sy += d * xk[k, 1]
+                sz += d * xk[k, 2]
+            rx = sx - w * origins[j, 0]
+            ry = sy - w * origins[j, 1]
+            rz = sz - w * origins[j, 2]
+            ax, ay, az = axes[j, 0], axes[j, 1], axes[j, 2]
+            J[r, 0, j] = scale * (ay * rz - az * ry)
+            J[r, 1, j] = scale * (az * rx - ax * rz)
+            J[r, 2, j] = scale * (ax * ry - ay * rx)
+
+
+@_jit
+def vertex_normals(V, faces, out):
+    """Area-weighted unit vertex normals. V: (n, 3); faces: (F, 3) counter-clockwise outside;
+    out: (n, 3), written."""
+    out[:] = 0.0
+    for f in range(faces.shape[0]):
+        a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
+        e1x, e1y, e1z = V[b, 0] - V[a, 0], V[b, 1] - V[a, 1], V[b, 2] - V[a, 2]
+        e2x, e2y, e2z = V[c, 0] - V[a, 0], V[c, 1] - V[a, 1], V[c, 2] - V[a, 2]
+        nx = e1y * e2z - e1z * e2y          # twice the area long: area weighting for free
+        ny = e1z * e2x - e1x * e2z
+        nz = e1x * e2y - e1y * e2x
+        for i in (a, b, c):
+            out[i, 0] += nx
+            out[i, 1] += ny
+            out[i, 2] += nz
+    for i in range(out.shape[0]):
+        length = max(np.sqrt(out[i, 0] ** 2 + out[i, 1] ** 2 + out[i, 2] ** 2), 1e-12)
+        out[i, 0] /= length
+        out[i, 1] /= length
+        out[i, 2] /= length
+
+
+@_jit
+def nearest_facets(points, vertex, V, faces, incident, face_out, normal_out, dist_out):
+    """For points (n, 3) each paired with a mesh vertex (n,): the facet around that vertex whose
+    centroid is nearest the point (the facet the point lies on, for a point near a flat-shaded
+    surface), its unit normal, and the point's distance to it.
+
+    V: (nv, 3); faces: (F, 3); incident: (nv, deg) faces around each vertex, padded with -1.
+    face_out: (n,) int64; normal_out: (n, 3); dist_out: (n,), written. The distance is that of
+    the point's projection onto the facet's plane with its barycentric coordinates clipped to the
+    triangle: exact inside it, a little long near a corner.
+    """
+    for r in range(points.shape[0]):
+        px, py, pz = points[r, 0], points[r, 1], points[r, 2]
+        best, best_d = -1, np.inf
+        for s in range(incident.shape[1]):
+            f = incident[vertex[r], s]
+            if f < 0:
+                break
+            a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
+            dx = (V[a, 0] + V[b, 0] + V[c, 0]) / 3.0 - px
+            dy = (V[a, 1] + V[b, 1] + V[c, 1]) / 3.0 - py
+            dz = (V[a, 2] + V[b, 2] + V[c, 2]) / 3.0 - pz
+            d = dx * dx + dy * dy + dz * dz
+            if d < best_d:
+                best, best_d = f, d
+        face_out[r] = best
+        a, b, c = faces[best, 0], faces[best, 1], faces[best, 2]
+        ax, ay, az = V[a, 0], V[a, 1], V[a, 2]
+        e1x, e1y, e1z = V[b, 0] - ax, V[b, 1] - ay, V[b, 2] - az
+        e2x, e2y, e2z = V[c, 0] - ax, V[c, 1] - ay, V[c, 2] - az
+        nx = e1y * e2z - e1z * e2y
+        ny = e1z * e2x - e1x * e2z
+        nz = e1x * e2y - e1y * e2x
+        length = max(np.sqrt(nx * nx + ny * ny + nz * nz), 1e-12)
+        normal_out[r, 0], normal_out[r, 1], normal_out[r, 2] = nx / length, ny / length, nz / length
+        wx, wy, wz = px - ax, py - ay, pz - az
+        d11 = e1x * e1x + e1y * e1y + e1z * e1z
+        d12 = e1x * e2x + e1y * e2y + e1z * e2z
+        d22 = e2x * e2x + e2y * e2y + e2z * e2z
+        w1 = wx * e1x + wy * e1y + wz * e1z
+        w2 = wx * e2x + wy * e2y + wz * e2z
+        det = max(d11 * d22 - d12 * d12, 1e-30)
+        s_ = min(max((d22 * w1 - d12 * w2) / det, 0.0), 1.0)
+        t_ = min(max((d11 * w2 - d12 * w1) / det, 0.0), 1.0)
+        if s_ + t_ > 1.0:
+            total = s_ + t_
+            s_, t_ = s_ / total, t_ / total
+        ox = wx - s_ * e1x - t_ * e2x
+        oy = wy - s_ * e1y - t_ * e2y
+        oz = wz - s_ * e1z - t_ * e2z
+        dist_out[r] = np.sqrt(ox * ox + oy * oy + oz * oz)
+
+
+@_jit
+def silhouette_lookup(dist, gu, gv, u0, v0, H, W, uv, gradient, d_out, g_out):
+    """The silhouette's distance (pixels) to the nearest hand pixel at pixel coordinates uv.
+
+    dist, gu, gv: (h, w) float32 over the window starting at (u0, v0); H, W: the image size (0:
+    unknown); uv: (n, 2). d_out: (n,); g_out: (n, 2), written when gradient. Outside the window
+    the distance grows by the distance to the window (the gradient points outwards); beyond the
+    image's border it is 0 (the camera saw nothing there either way).
+    """
+    h, w = dist.shape
+    for i in range(uv.shape[0]):
+        uu, vv = uv[i, 0], uv[i, 1]
+        if H > 0 and W > 0 and (uu < 0 or uu > W - 1 or vv < 0 or vv > H - 1):
+            d_out[i] = 0.0
+            if gradient:
+                g_out[i, 0] = 0.0
+                g_out[i, 1] = 0.0
+            continue
+        u = uu - u0
+        v = vv - v0
+        ui = min(max(int(np.rint(u)), 0), w - 1)
+        vi = min(max(int(np.rint(v)), 0), h - 1)
+        d = np.float64(dist[vi, ui])
+        gx = np.float64(gu[vi, ui])
+        gy = np.float64(gv[vi, ui])
+        du = max(max(-u, u - (w - 1)), 0.0)
+        dv = max(max(-v, v - (h - 1)), 0.0)
+        if du > 0 or dv > 0:
+            d += np.sqrt(du * du + dv * dv)
+            gx = np.sign(u - (w - 1) / 2) if du > 0 else 0.0
+            gy = np.sign(v - (h - 1) / 2) if dv > 0 else 0.0
+        d_out[i] = d
+        if gradient:
+            g_out[i, 0] = gx
+            g_out[i, 1] = gy
+
+
+@_jit
+def visible_mask(V, nx, dist, fx, fy, cx, cy, cell_px, tolerance_m, min_facing, out):
+    """Which vertices the camera sees: facing it (n . x < -min_facing |x|), in front of it, and
+    within tolerance_m of the nearest such vertex in the same coarse image cell (cell_px pixels).
+
+    V: (n, 3) camera frame; nx: (n,) n . x; dist: (n,) |x|. out: (n,) bool, written.
+    """
+    n = V.shape[0]
+    cu = np.empty(n, dtype=np.int64)
+    cv = np.empty(n, dtype=np.int64)
+    cu_min = cv_min = np.int64(2 ** 62)
+    cu_max = cv_max = -np.int64(2 ** 62)
+    for i in range(n):
+        out[i] = nx[i] < -min_facing * dist[i] and V[i, 2] > 1e-3
+        if out[i]:
+            z = V[i, 2]
+            cu[i] = np.int64(np.floor((fx * V[i, 0] / z + cx) / cell_px))
+            cv[i] = np.int64(np.floor((fy * V[i, 1] / z + cy) / cell_px))
+            cu_min, cu_max = min(cu_min, cu[i]), max(cu_max, cu[i])
+            cv_min, cv_max = min(cv_min, cv[i]), max(cv_max, cv[i])
+    if cu_max < cu_min:
+        return
+    wid = cu_max - cu_min + 1
+    zmin = np.full(wid * (cv_max - cv_min + 1), np.inf)
+    for i in range(n):
+        if out[i]:
+            key = (cv[i] - cv_min) * wid + cu[i] - cu_min
+            cu[i] = key
+            zmin[key] = min(zmin[key], V[i, 2])
+    for i in range(n):
+        if out[i]:
+            out[i] = V[i, 2] <= zmin[cu[i]] + tolerance_m
+
+
+@_jit
+def _matmul4(A, B, out):
+    """out = A @ B for (4, 4) matrices (out must not alias A or B)."""
+    for i in range(4):
+        for j in range(4):
+            out[i, j] = A[i, 0] * B[0, j] + A[i, 1] * B[1, j] + A[i, 2] * B[2, j] + A[i, 3] * B[3, j]
+
+
+@_jit
+def forward_kinematics(q, dof_of_joint, theta0, d0, a, cos_alpha, sin_alpha, is_rev, palm_mount, n_palm,
+                       palm_tool, mounts, step_t, finger_dof, finger_bone, finger_point, sign,
+                       bones, axes, origins, points):
+    """Forward kinematics of the D-H skeleton (eq. 2 per joint, eq. 3 per chain) at pose q (30,).
+
+    The joints are numbered chain by chain, the palm's n_palm first. dof_of_joint, theta0, d0, a,
+    cos_alpha, sin_alpha, is_rev: (nj,) per joint; palm_mount: (4, 4) the palm chain's frame 0;
+    palm_tool: (4, 4) palm frame -> the palm's base frame (mirror included); mounts: (5, 4, 4) each
+    finger chain's frame 0 in the palm's base frame; step_t: (steps, 5) the joint that step j of
+    chain c multiplies by, nj for the identity; finger_dof / finger_bone: (3, m) rows (index,
+    frame, chain): DOF (or bone) index <- that chain's frame; finger_point: (2, m) (frame, chain)
+    of joint centres 1..; sign: -1 for a mirrored (left) hand, whose frames turn rotations the
+    other way. Written: bones (20, 4, 4) bone2world, axes and origins (30, 3) per DOF, points
+    (m + 1, 3) the wrist then the named joint centres.
+    """
+    nj = dof_of_joint.shape[0]
+    T = np.zeros((nj + 1, 4, 4))
+    for k in range(nj):                 # 1. every joint's D-H transform
+        qj = q[dof_of_joint[k]]
+        theta = theta0[k] + qj if is_rev[k] else theta0[k]
+        d = d0[k] if is_rev[k] else d0[k] + qj
+        ct, st = np.cos(theta), np.sin(theta)
+        ca, sa = cos_alpha[k], sin_alpha[k]
+        T[k, 0, 0], T[k, 0, 1], T[k, 0, 2], T[k, 0, 3] = ct, -st * ca, st * sa, a[k] * ct
+        T[k, 1, 0], T[k, 1, 1], T[k, 1, 2], T[k, 1, 3] = st, ct * ca, -ct * sa, a[k] * st
+        T[k, 2, 1], T[k, 2, 2], T[k, 2, 3] = sa, ca, d
+        T[k, 3, 3] = 1.0
+    for i in range(4):
+        T[nj, i, i] = 1.0
+    # 2. the palm chain in the world, then the palm's base frame.
+    F = palm_mount.copy()
+    tmp = np.empty((4, 4))
+    for k in range(n_palm):
+        dof = dof_of_joint[k]
+        for i in range(3):
+            axes[dof, i] = F[i, 2]
+            origins[dof, i] = F[i, 3]
+        _matmul4(F, T[k], tmp)
+        F[:] = tmp
+    palm2world = np.empty((4, 4))
+    _matmul4(F, palm_tool, palm2world)
+    bones[0] = palm2world
+    # 3. the finger chains from the palm's base frame: frames[k, c] is chain c's D-H frame k.
+    n_steps, n_chains = step_t.shape
+    frames = np.empty((n_steps + 1, n_chains, 4, 4))
+    for c in range(n_chains):
+        _matmul4(palm2world, mounts[c], frames[0, c])
+        for j in range(n_steps):
+            _matmul4(frames[j, c], T[step_t[j, c]], frames[j + 1, c])
+    for r in range(finger_dof.shape[1]):
+        dof, k, c = finger_dof[0, r], finger_dof[1, r], finger_dof[2, r]
+        for i in range(3):
+            axes[dof, i] = sign * frames[k, c, i, 2]
+            origins[dof, i] = frames[k, c, i, 3]
+    for r in range(finger_bone.shape[1]):
+        bones[finger_bone[0, r]] = frames[finger_bone[1, r], finger_bone[2, r]]
+    for i in range(3):
+        points[0, i] = palm2world[i, 3]
+    for r in range(finger_point.shape[1]):
+        k, c = finger_point[0, r], finger_point[1, r]
+        for i in range(3):
+            points[r + 1, i] = frames[k, c, i, 3]
