@@ -172,6 +172,28 @@ def nearest_facets(points, vertex, V, faces, incident, face_out, normal_out, dis
 
 
 @_jit
+def _silhouette_at(dist, gu, gv, u0, v0, H, W, uu, vv):
+    """`silhouette_lookup` at one pixel position (uu, vv): (distance, d/du, d/dv)."""
+    if H > 0 and W > 0 and (uu < 0 or uu > W - 1 or vv < 0 or vv > H - 1):
+        return 0.0, 0.0, 0.0
+    h, w = dist.shape
+    u = uu - u0
+    v = vv - v0
+    ui = min(max(int(np.rint(u)), 0), w - 1)
+    vi = min(max(int(np.rint(v)), 0), h - 1)
+    d = np.float64(dist[vi, ui])
+    gx = np.float64(gu[vi, ui])
+    gy = np.float64(gv[vi, ui])
+    du = max(max(-u, u - (w - 1)), 0.0)
+    dv = max(max(-v, v - (h - 1)), 0.0)
+    if du > 0 or dv > 0:
+        d += np.sqrt(du * du + dv * dv)
+        gx = np.sign(u - (w - 1) / 2) if du > 0 else 0.0
+        gy = np.sign(v - (h - 1) / 2) if dv > 0 else 0.0
+    return d, gx, gy
+
+
+@_jit
 def silhouette_lookup(dist, gu, gv, u0, v0, H, W, uv, gradient, d_out, g_out):
     """The silhouette's distance (pixels) to the nearest hand pixel at pixel coordinates uv.
 
@@ -180,32 +202,82 @@ def silhouette_lookup(dist, gu, gv, u0, v0, H, W, uv, gradient, d_out, g_out):
     the distance grows by the distance to the window (the gradient points outwards); beyond the
     image's border it is 0 (the camera saw nothing there either way).
     """
-    h, w = dist.shape
     for i in range(uv.shape[0]):
-        uu, vv = uv[i, 0], uv[i, 1]
-        if H > 0 and W > 0 and (uu < 0 or uu > W - 1 or vv < 0 or vv > H - 1):
-            d_out[i] = 0.0
-            if gradient:
-                g_out[i, 0] = 0.0
-                g_out[i, 1] = 0.0
-            continue
-        u = uu - u0
-        v = vv - v0
-        ui = min(max(int(np.rint(u)), 0), w - 1)
-        vi = min(max(int(np.rint(v)), 0), h - 1)
-        d = np.float64(dist[vi, ui])
-        gx = np.float64(gu[vi, ui])
-        gy = np.float64(gv[vi, ui])
-        du = max(max(-u, u - (w - 1)), 0.0)
-        dv = max(max(-v, v - (h - 1)), 0.0)
-        if du > 0 or dv > 0:
-            d += np.sqrt(du * du + dv * dv)
-            gx = np.sign(u - (w - 1) / 2) if du > 0 else 0.0
-            gy = np.sign(v - (h - 1) / 2) if dv > 0 else 0.0
+        d, gx, gy = _silhouette_at(dist, gu, gv, u0, v0, H, W, uv[i, 0], uv[i, 1])
         d_out[i] = d
         if gradient:
             g_out[i, 0] = gx
             g_out[i, 1] = gy
+
+
+@_jit
+def _background_at(flat, H, W, uu, vv):
+    """The background depth at pixel position (uu, vv), 0 where unknown or outside the image.
+    flat: (H*W + 1,) the image's rows, then a 0."""
+    u = np.int64(np.rint(uu))
+    v = np.int64(np.rint(vv))
+    if u < 0 or u >= W or v < 0 or v >= H:
+        return flat[H * W]
+    return flat[v * W + u]
+
+
+@_jit
+def outside_terms(X, fx, fy, cx, cy, has_sil, dist, gu, gv, u0, v0, H, W, has_bg, bg_flat, bg_H, bg_W,
+                  bg_threshold, desk_tolerance, sigma, huber, weight, rows, keep, dirs, r_out):
+    """Residuals (metres) of the LM solver's silhouette and desk terms for skin points X (n, 3),
+    camera frame, and their cost.
+
+    - silhouette (has_sil; dist, gu, gv, u0, v0, H, W as `silhouette_lookup`): a point projecting
+      off the hands' pixels, and not so near the desk that preprocessing would have cut it away
+      (within bg_threshold of the background), costs its image distance to the nearest hand
+      pixel in metres at its depth; dirs: d(r)/dx through the projection;
+    - desk (has_bg; bg_flat, bg_H, bg_W as `_background_at`): a point more than desk_tolerance
+      behind the background surface costs that depth; dirs: +z.
+    The cost is 0.5 sum huber(r / sigma) weight (r / sigma)^2. rows: also write keep (k,) the
+    points' indices (silhouette rows first, then desk rows), dirs (k, 3) and r_out (k,), into
+    arrays of 2n rows. Returns (k, cost).
+    """
+    n = X.shape[0]
+    k = 0
+    cost = 0.0
+    for stage in range(2):
+        if (stage == 0 and not has_sil) or (stage == 1 and not has_bg):
+            continue
+        for i in range(n):
+            x, y, z = X[i, 0], X[i, 1], X[i, 2]
+            zc = max(z, 1e-3)                # as pixels_of: a point behind the camera stays finite
+            uu = fx * x / zc + cx
+            vv = fy * y / zc + cy
+            bgz = _background_at(bg_flat, bg_H, bg_W, uu, vv) if has_bg else 0.0
+            if stage == 0:
+                if has_bg and bgz > 0 and z > bgz - bg_threshold:
+                    continue
+                d, gx, gy = _silhouette_at(dist, gu, gv, u0, v0, H, W, uu, vv)
+                if not d > 0.5:
+                    continue
+                px2m = zc / fx
+                r = d * px2m
+                if rows:
+                    dirs[k, 0] = gx * (fx / zc) * px2m
+                    dirs[k, 1] = gy * (fy / zc) * px2m
+                    dirs[k, 2] = (gx * (-fx * x / zc ** 2) + gy * (-fy * y / zc ** 2)) * px2m
+            else:
+                if not (bgz > 0 and z > bgz + desk_tolerance):
+                    continue
+                r = z - bgz - desk_tolerance
+                if rows:
+                    dirs[k, 0] = 0.0
+                    dirs[k, 1] = 0.0
+                    dirs[k, 2] = 1.0
+            rn = r / sigma
+            a = abs(rn)
+            w = 1.0 if a <= huber else huber / max(a, 1e-12)
+            cost += 0.5 * w * weight * rn * rn
+            if rows:
+                keep[k] = i
+                r_out[k] = r
+            k += 1
+    return k, cost
 
 
 @_jit

@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial import cKDTree
 
+from . import kernels
 from .fitdata import HandData, pixels_of, visible_vertices
 from .mesh import incident_faces, nearest_facets, vertex_normals
 from .model import HandModel
@@ -32,6 +33,9 @@ from .model import HandModel
 # Neighbouring fingers: their PIP, DIP and tip centres must stay a finger's width apart.
 _COLLISION_PAIRS = [(a, b, j) for a, b in (("index", "middle"), ("middle", "ring"), ("ring", "little"))
                     for j in ("pip", "dip", "tip")]
+# Stand-ins for a frame with no silhouette or no background (the compiled loop's argument types)
+_NO_IMAGE = np.zeros((1, 1), dtype=np.float32)
+_NO_FLAT = np.zeros(1)
 _COLLISION_NAMES = sorted({f"{f}_{j}" for a, b, j in _COLLISION_PAIRS for f in (a, b)})
 
 
@@ -423,40 +427,23 @@ class LMSolver:
         rows=False: (None, cost), the cost alone.
         """
         c = self.cfg
-        fx, fy = K[0, 0], K[1, 1]
-        uv = pixels_of(X, K)
-        keeps, dirs, rs = [], [], []
-        bg = data.background
-        bgz = bg.at(uv) if bg is not None else np.zeros(len(X))
-        if data.silhouette is not None:
-            d, grad = data.silhouette.lookup(uv, gradient=rows)
-            near_desk = (bgz > 0) & (X[:, 2] > bgz - bg.threshold_m) if bg is not None else np.zeros(len(X), bool)
-            out = np.flatnonzero((d > 0.5) & ~near_desk)
-            if len(out):
-                zz = np.maximum(X[out, 2], 1e-3)
-                px2m = zz / fx
-                keeps.append(out)
-                if rows:
-                    XX = X[out]
-                    du = np.stack([fx / zz, np.zeros_like(zz), -fx * XX[:, 0] / zz ** 2], axis=1)
-                    dv = np.stack([np.zeros_like(zz), fy / zz, -fy * XX[:, 1] / zz ** 2], axis=1)
-                    dirs.append((grad[out, :1] * du + grad[out, 1:] * dv) * px2m[:, None])
-                rs.append(d[out] * px2m)
-        if bg is not None:
-            inside = np.flatnonzero((bgz > 0) & (X[:, 2] > bgz + c.desk_tolerance_m))
-            if len(inside):
-                keeps.append(inside)
-                if rows:
-                    dirs.append(np.tile([0.0, 0.0, 1.0], (len(inside), 1)))
-                rs.append(X[inside, 2] - bgz[inside] - c.desk_tolerance_m)
-        if not keeps:
+        sil, bg = data.silhouette, data.background
+        X = np.ascontiguousarray(X, dtype=np.float64)
+        n = len(X)
+        keep = np.empty(2 * n if rows else 0, dtype=np.int64)
+        dirs = np.empty((2 * n if rows else 0, 3))
+        r = np.empty(2 * n if rows else 0)
+        s_args = ((sil.dist, sil.gu, sil.gv, sil.u0, sil.v0, *sil.image_size) if sil is not None
+                  else (_NO_IMAGE, _NO_IMAGE, _NO_IMAGE, 0, 0, 0, 0))
+        b_args = ((bg._flat, *bg.depth.shape, bg.threshold_m) if bg is not None else (_NO_FLAT, 0, 0, 0.0))
+        k, cost = kernels.outside_terms(X, float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2]),
+                                        sil is not None, *s_args, bg is not None, *b_args, c.desk_tolerance_m,
+                                        c.sigma_m, c.huber_m / c.sigma_m, c.silhouette_weight, rows, keep, dirs, r)
+        if k == 0:
             return None, 0.0
-        r = np.concatenate(rs) if len(rs) > 1 else rs[0]
-        rn = r / c.sigma_m
-        cost = 0.5 * float(np.sum(_huber(rn, c.huber_m / c.sigma_m) * c.silhouette_weight * rn * rn))
         if not rows:
             return None, cost
-        return (np.concatenate(keeps), np.concatenate(dirs), r), cost
+        return (keep[:k], dirs[:k], r[:k]), cost
 
     def _priors(self, q, s, q_prev, estimate_scale, cost_only=False, posed=None):
         """Prior residuals as (H, g, cost) additions, or the cost alone. posed: the model's
