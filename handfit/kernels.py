@@ -45,6 +45,26 @@ def skin(G34, bone_index, bone_weight, rest, idx, out):
 
 
 @_jit
+def skin_directions(G34, bone_index, bone_weight, D, idx, out):
+    """Rest-frame directions D (V, 3) carried along by the skinning at the vertices idx: the
+    rotation parts only, sum_k w_k R_k d (how a skinned point moves when its rest point moves by
+    d). out: (n, 3), written; other arguments as `skin`."""
+    for r in range(idx.shape[0]):
+        v = idx[r]
+        x, y, z = D[v, 0], D[v, 1], D[v, 2]
+        ox = oy = oz = 0.0
+        for k in range(bone_index.shape[1]):
+            w = bone_weight[v, k]
+            if w == 0.0:
+                continue
+            g = G34[bone_index[v, k]]
+            ox += w * (g[0, 0] * x + g[0, 1] * y + g[0, 2] * z)
+            oy += w * (g[1, 0] * x + g[1, 1] * y + g[1, 2] * z)
+            oz += w * (g[2, 0] * x + g[2, 1] * y + g[2, 2] * z)
+        out[r, 0], out[r, 1], out[r, 2] = ox, oy, oz
+
+
+@_jit
 def fill_jacobian(G34, bone_index, rest, dep_sum, dep_revolute, axes, origins, idx, scale, J):
     """The model Jacobian (eq. 5) at the vertices idx, into J.
 

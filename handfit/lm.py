@@ -16,7 +16,9 @@ Per iteration, at the current pose q (and hand scale s):
 
 The hand's overall scale s multiplies the hand about its wrist (exactly what HandShape.scale does
 to the generated hand), so it enters as one extra column: dx/ds = x_1 - t, with x_1 the point at
-scale 1 and t the wrist.
+scale 1 and t the wrist. Its width w (HandShape.width: the fingers' and palm's cross-sections,
+not their lengths) moves each rest vertex along a fixed direction (the skin is affine in it),
+which the skinning carries along: one more column, s sum_k w_k R_k d_v.
 """
 from __future__ import annotations
 
@@ -78,8 +80,14 @@ class LMConfig:
     collision_min_m: float = 0.015
     collision_sigma_m: float = 0.002
     scale_sigma: float = 0.08
-    scale_fit_below_m: float = 0.006    # estimate the scale only while the fit is this good
+    scale_fit_below_m: float = 0.006    # estimate the shape only while the fit is this good
     scale_range: tuple[float, float] = (0.8, 1.25)
+    # With the scale, the width of fingers and palm (HandShape.width): hands differ in how
+    # slender they are, and with the scale alone a slender hand is fitted as a small one, its
+    # fingers too short. 0 turns it off (the scale alone).
+    width_sigma: float = 0.12           # the pull towards the model's own width
+    step_sigma_width: float = 0.03
+    width_range: tuple[float, float] = (0.7, 1.3)
     # A fingertip counts as seen when this fraction of its last phalanx's vertices is visible with
     # a measurement within inlier_m (about a third of them face the camera at best).
     observed_fraction: float = 0.12
@@ -87,7 +95,7 @@ class LMConfig:
 
 @dataclass
 class FitResult:
-    """q: (30,) pose; scale: overall scale factor; residual_m: eq. 11 over the visible vertices;
+    """q: (30,) pose; scale: overall scale factor; width: HandShape.width fitted; residual_m: eq. 11 over the visible vertices;
     iterations: steps taken; history: residual_m before each step and after the last;
     m2d_inliers / d2m_inliers: fractions of pairs within LMConfig.inlier_m;
     finger_observed: (5,) thumb..little, 0..1: how much of each finger's last phalanx the camera
@@ -102,6 +110,7 @@ class FitResult:
     d2m_inliers: float = 0.0
     accepted: int = 0
     finger_observed: np.ndarray = field(default_factory=lambda: np.ones(5))
+    width: float = 1.0
 
 
 def scaled(V: np.ndarray, q: np.ndarray, s: float) -> np.ndarray:
@@ -142,8 +151,9 @@ class LMSolver:
         sig[:3] = c.temporal_sigma_palm_t
         sig[3:6] = c.temporal_sigma_palm_r
         self._temporal_w = 1.0 / sig
-        step = np.full(31, c.step_sigma_finger)
+        step = np.full(32, c.step_sigma_finger)
         step[:3], step[3:6], step[30] = c.step_sigma_palm_t, c.step_sigma_palm_r, c.step_sigma_scale
+        step[31] = c.step_sigma_width
         self._step_w = 1.0 / step ** 2
         names = model.dof_names
         self._twist = np.array([i for i, n in enumerate(names) if n.endswith("tm_twist") and not n.startswith("thumb")])
@@ -166,7 +176,8 @@ class LMSolver:
         self._tip_group_size = np.bincount(self._tip_group[self._tip_group >= 0], minlength=5)
 
     def solve(self, data: HandData, q0: np.ndarray, K: np.ndarray, rng: np.random.Generator, *,
-              q_prev: np.ndarray | None = None, scale: float = 1.0, estimate_scale: bool = False,
+              q_prev: np.ndarray | None = None, scale: float = 1.0, width: float | None = None,
+              estimate_scale: bool = False,
               iterations: int | None = None, rigid_first: int = 0,
               prior_weight: float = 1.0, final_pairs: bool = True) -> FitResult:
         """Fit from q0. rigid_first: the first so many steps move the palm only (initialisation);
@@ -174,13 +185,19 @@ class LMSolver:
         harder towards the hypothesis' natural finger pose than tracking pulls towards the last
         frame). final_pairs: pair up once more after the last step, so that residual_m and the
         coverages describe the returned pose (False: they describe the pose before the last
-        step, and the solve is one pairing cheaper, as the tracker uses it)."""
+        step, and the solve is one pairing cheaper, as the tracker uses it).
+        scale, width: the hand's shape to fit with (width: HandShape.width, None: the model's);
+        estimate_scale: fit them too (the width unless LMConfig.width_sigma is 0)."""
         self._prior_weight = float(prior_weight)
         c = self.cfg
-        m = self.model
+        base = self.model
+        w = base.shape.width if width is None else float(width)
+        m = base.with_width(w)          # (the model itself at its own width)
         q = m.clamp(np.asarray(q0, dtype=float))
         s = float(scale)
-        n_par = 31 if estimate_scale else 30
+        fit_width = estimate_scale and c.width_sigma > 0
+        # The parameters: the 30 DOF, then the scale (31) and the width (32) when estimated.
+        n_par = 32 if fit_width else 31 if estimate_scale else 30
         mu = c.damping
         history: list[float] = []
         n_iter = c.iterations if iterations is None else iterations
@@ -249,7 +266,7 @@ class LMSolver:
             paired, row_of = _unique_small(rows, len(vis))
             vp = vis[paired]
             sil = self._silhouette_sample(data, V, K, rng)
-            J_all = self._jacobian(posed, q, s, V1, vp if sil is None else np.concatenate([vp, sil[0]]), n_par)
+            J_all = self._jacobian(m, posed, q, s, V1, vp if sil is None else np.concatenate([vp, sil[0]]), n_par)
             Jv = J_all[:len(vp)]
             if not optimise_fingers(it):
                 Jv[:, :, 6:30] = 0.0
@@ -257,12 +274,12 @@ class LMSolver:
             # hand is the cheapest way to cover the data and the pose never recovers.
             scale_free = estimate_scale and it >= n_iter // 2 and history[-1] < c.scale_fit_below_m
             if estimate_scale and not scale_free:
-                Jv[:, :, 30] = 0.0
+                Jv[:, :, 30:] = 0.0
             A_sil = r_sil = sil_idx = None
             if sil is not None:
                 A_sil, r_sil, sil_idx = self._silhouette_rows(sil, J_all[len(vp):])
                 if estimate_scale and not scale_free:
-                    A_sil[:, 30] = 0.0
+                    A_sil[:, 30:] = 0.0
                 if not optimise_fingers(it):
                     A_sil[:, 6:30] = 0.0
             pj, pd = j1[ok1], ds[ok2]
@@ -320,7 +337,7 @@ class LMSolver:
                 g += A_sil.T @ r_sil
                 cost += 0.5 * r_sil @ r_sil
             # 4. priors.
-            Hp, gp, cp = self._priors(q, s, q_prev, estimate_scale, posed=posed)
+            Hp, gp, cp = self._priors(q, s, w, q_prev, n_par, posed=posed)
             H += Hp
             g += gp
             cost += cp
@@ -330,32 +347,34 @@ class LMSolver:
                 step = np.linalg.solve(H + mu * np.diag(diag) + np.diag(self._step_w[:n_par]), -g)
                 q_new = np.clip(q + step[:30], self._lo, self._hi)
                 s_new = float(np.clip(s + step[30], *c.scale_range)) if estimate_scale else s
+                w_new = float(np.clip(w + step[31], *c.width_range)) if fit_width else w
+                m_new = base.with_width(w_new)
                 if not c.check_steps:
                     # Tracking: the trust region (step_sigma_*) keeps steps small enough to take
                     # them unchecked, which saves re-skinning and re-scoring every trial.
                     accepted += 1
-                    q, s = q_new, s_new
+                    q, s, w, m = q_new, s_new, w_new, m_new
                     break
                 # The whole skin at the trial pose: its paired and silhouette points are rows of
                 # it, and when the step is taken the next pairing starts from it.
-                posed_new = m._posed(q_new)
-                V_new = scaled(m._skin(posed_new), q_new, s_new)
+                posed_new = m_new._posed(q_new)
+                V_new = scaled(m_new._skin(posed_new), q_new, s_new)
                 dp_new = (V_new.take(idx, axis=0) - target) / c.sigma_m
                 dn_new = _rowdot(nrm, dp_new)
                 e2_new = tp * _rowdot(dp_new, dp_new) + (1.0 - tp) * dn_new * dn_new
                 cost_new = (0.5 * np.sum(wp * e2_new)
-                            + self._priors(q_new, s_new, q_prev, estimate_scale, cost_only=True, posed=posed_new)
+                            + self._priors(q_new, s_new, w_new, q_prev, n_par, cost_only=True, posed=posed_new)
                             + (0.0 if sil_idx is None else
                                self._outside_terms(data, V_new.take(sil_idx, axis=0), K, rows=False)[1]))
                 if cost_new <= cost:
                     accepted += 1
-                    q, s = q_new, s_new
+                    q, s, w, m = q_new, s_new, w_new, m_new
                     V_next = V_new
                     mu = max(mu / 3.0, 1e-7)
                     break
                 mu *= 5.0
         residual = history[-1] if history else float("inf")
-        return FitResult(q=q, scale=s, residual_m=residual, iterations=steps,
+        return FitResult(q=q, scale=s, width=w, residual_m=residual, iterations=steps,
                          history=history, m2d_inliers=stats[0], d2m_inliers=stats[1], accepted=accepted,
                          finger_observed=observed)
 
@@ -371,15 +390,21 @@ class LMSolver:
         seen = np.bincount(self._tip_group[tips][np.isfinite(d)], minlength=5)
         return np.clip(seen / (self.cfg.observed_fraction * self._tip_group_size), 0.0, 1.0)
 
-    def _jacobian(self, posed, q, s, V1, idx, n_par):
-        """(n, 3, n_par) dx/d(q, s) of the scaled hand at the vertices idx: the model Jacobian
-        with every column but the translation's times s, and for n_par = 31 the scale's column
-        x_1 - t (V1: the unscaled skin at q)."""
-        m = self.model
+    def _jacobian(self, m, posed, q, s, V1, idx, n_par):
+        """(n, 3, n_par) dx/d(q, scale, width) of the scaled hand at the vertices idx (m: the
+        model at the current width, posed at q): the model Jacobian with every column but the
+        translation's times s; for n_par >= 31 the scale's column x_1 - t (V1: the unscaled skin
+        at q); for n_par = 32 the width's, s times the skinned `HandModel.width_direction` (the
+        skin is affine in the width)."""
         J = np.empty((len(idx), 3, n_par))
         m._fill_jacobian(posed, idx, J[:, :, :30], scale=s)
-        if n_par == 31:
+        if n_par >= 31:
             J[:, :, 30] = V1.take(idx, axis=0) - q[:3]
+        if n_par == 32:
+            d = np.empty((len(idx), 3))
+            kernels.skin_directions(posed.G34, m.bone_index, m.bone_weight, self.model.width_direction,
+                                    np.asarray(idx, dtype=np.int64), d)
+            J[:, :, 31] = s * d
         return J
 
     def _silhouette_sample(self, data, V, K, rng):
@@ -445,11 +470,11 @@ class LMSolver:
             return None, cost
         return (keep[:k], dirs[:k], r[:k]), cost
 
-    def _priors(self, q, s, q_prev, estimate_scale, cost_only=False, posed=None):
-        """Prior residuals as (H, g, cost) additions, or the cost alone. posed: the model's
-        posed cache entry at q, when the caller has it."""
+    def _priors(self, q, s, w, q_prev, n, cost_only=False, posed=None):
+        """Prior residuals as (H, g, cost) additions over n parameters (30 DOF, then the scale s
+        and the width w when estimated), or the cost alone. posed: the model's posed cache entry
+        at q, when the caller has it."""
         c = self.cfg
-        n = 31 if estimate_scale else 30
         if not cost_only:
             # The priors' Hessian is constant but for the collisions: made once per kind of solve.
             H = self._prior_hessian(n, q_prev is not None)
@@ -502,17 +527,22 @@ class LMSolver:
                     row = -(u @ (Jp[ia] - Jp[ib])) * np.r_[np.ones(3), np.full(27, s)] / c.collision_sigma_m
                     H[:30, :30] += np.outer(row, row)
                     g[:30] += row * r
-        if estimate_scale:
+        if n >= 31:
             r = (s - 1.0) / c.scale_sigma
             cost += 0.5 * r * r
             if not cost_only:
                 g[30] += r / c.scale_sigma
+        if n == 32:
+            r = (w - self.model.shape.width) / c.width_sigma
+            cost += 0.5 * r * r
+            if not cost_only:
+                g[31] += r / c.width_sigma
         return cost if cost_only else (H, g, cost)
 
     def _prior_hessian(self, n: int, temporal: bool) -> np.ndarray:
         """(n, n) a fresh copy of the priors' constant Hessian (all but the collisions): the
         temporal prior (when there is a previous pose), the twists, the DIP-PIP coupling and, for
-        n = 31, the scale. Every entry is the same sum, in the same order, as added term by term."""
+        n >= 31, the scale (n = 32: and the width). Every entry is the same sum, in the same order, as added term by term."""
         key = (n, temporal, self._prior_weight)
         H = self._prior_H.get(key)
         if H is None:
@@ -530,7 +560,9 @@ class LMSolver:
             H[dip, pip] += k * kp
             H[pip, dip] += kp * k
             H[pip, pip] += kp * kp
-            if n == 31:
+            if n >= 31:
                 H[30, 30] += 1.0 / c.scale_sigma ** 2
+            if n == 32:
+                H[31, 31] += 1.0 / c.width_sigma ** 2
             self._prior_H[key] = H
         return H.copy()

@@ -10,7 +10,8 @@ At q = rest_pose() the palm frame is the world frame.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import copy
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -63,6 +64,7 @@ class HandModel:
         self._dep_t_revolute = np.ascontiguousarray(dep[:, :, 3:])   # (V, 4, 27): DOFs 3-29
         self._dep_sum = dep.sum(axis=1)
         self._all = np.arange(len(self.rest_vertices))
+        self._width_dir: np.ndarray | None = None     # see width_direction
         self._cache: _Posed | None = None
         # `_fill_jacobian` relies on the DOF order: three translations, then rotations.
         assert not self.skeleton._is_rev_dof()[:3].any() and self.skeleton._is_rev_dof()[3:].all()
@@ -85,6 +87,36 @@ class HandModel:
     def with_shape(self, shape: HandShape) -> "HandModel":
         """The same hand with other shape parameters (same vertex order and faces)."""
         return HandModel(self.side, shape)
+
+    @property
+    def width_direction(self) -> np.ndarray:
+        """(V, 3) how far each rest vertex moves per unit of shape.width, palm frame (metres).
+
+        The width scales the skin's cross-sections about the bones and leaves the skeleton and the
+        skinning weights alone, and the skin is built from it by linear steps (rings of points
+        about the bones, then subdivision): the rest skin is affine in the width, exactly. Built
+        when first asked for (one more skin), shared by `with_width`'s models."""
+        if self._width_dir is None:
+            step = 0.1 if self.shape.width + 0.1 <= 2.0 else -0.1
+            wider = default_anatomy(replace(self.shape, width=self.shape.width + step))
+            mirror = np.array([-1.0, 1.0, 1.0]) if self.side == "left" else np.ones(3)
+            self._width_dir = (build_skin(wider).vertices * mirror - self.rest_vertices) / step
+        return self._width_dir
+
+    def with_width(self, width: float) -> "HandModel":
+        """This hand with shape.width = width, made from it without building a skin (see
+        `width_direction`): the solvers change the width while they fit. The same model when
+        the width is its own."""
+        width = float(width)
+        if width == self.shape.width:
+            return self
+        shape = replace(self.shape, width=width)        # (HandShape checks the range)
+        out = copy.copy(self)
+        out.shape = shape
+        out.anatomy = default_anatomy(shape)
+        out.rest_vertices = self.rest_vertices + (width - self.shape.width) * self.width_direction
+        out._cache = None
+        return out
 
     # -- the DOFs -------------------------------------------------------------------------------
     n_dof = N_DOF

@@ -12,8 +12,8 @@ and returns one HandState per hand slot (left, right):
 3. confidence from coverage: the fraction of visible model vertices with a measurement within a
    few millimetres, and the fraction of measurements explained by the model; a hand whose
    confidence stays low for a few frames is declared lost and re-initialised;
-4. the hand's overall scale is estimated online over the first second of a track (LM only), then
-   frozen and reported.
+4. the hand's shape, its overall scale and its width (slender or stout), is estimated online over
+   the first second of a track (LM only), then frozen and reported.
 """
 from __future__ import annotations
 
@@ -89,7 +89,8 @@ class HandState:
     """One hand slot after a frame.
 
     label: "left" | "right"; present: a hand is tracked in this slot;
-    q: (30,) pose, camera frame (NaN when absent); scale: overall scale of the hand;
+    q: (30,) pose, camera frame (NaN when absent); scale: overall scale of the hand; width: its
+    HandShape.width (fingers' and palm's cross-sections);
     fingertips: (5, 3) camera frame metres, thumb to little (NaN when absent);
     confidence: 0..1; residual_m: eq. 11 over the visible vertices; iterations; lost: this frame
     declared the track lost; initialised: this frame started a new track; ms: fitting time;
@@ -103,6 +104,7 @@ class HandState:
     present: bool = False
     q: np.ndarray = field(default_factory=lambda: np.full(30, np.nan))
     scale: float = 1.0
+    width: float = 1.0
     fingertips: np.ndarray = field(default_factory=lambda: np.full((5, 3), np.nan))
     confidence: float = 0.0
     residual_m: float = float("nan")
@@ -121,6 +123,7 @@ class HandTrack:
     def __init__(self, label: str, model: HandModel, cfg: TrackerConfig, lm_cfg: LMConfig | None,
                  pmf_cfg: PMFConfig | None, rng: np.random.Generator):
         self.label = label
+        self.base_model = model           # the shape it was made with; `model`: at the fitted width
         self.model = model
         self.cfg = cfg
         self.lm = LMSolver(model, lm_cfg)
@@ -132,12 +135,22 @@ class HandTrack:
                                       thumb_tm_abd=0.1, thumb_tm_twist=-0.4, thumb_mcp_flex=0.5, thumb_ip_flex=0.2)
         self.reset()
 
+    @property
+    def width(self) -> float:
+        """The hand's fitted HandShape.width (`model` is the base model at this width)."""
+        return self.model.shape.width
+
+    @width.setter
+    def width(self, value: float) -> None:
+        self.model = self.base_model.with_width(value)
+
     def reset(self) -> None:
         self._retry_turn = 0
         self._K = None
         self.q: np.ndarray | None = None
         self.q_prev: np.ndarray | None = None
         self.scale = 1.0
+        self.width = self.base_model.shape.width
         self.scale_frozen = False
         self.frames = 0
         self.low = 0
@@ -179,6 +192,7 @@ class HandTrack:
         st.present = True
         st.q = q.copy()
         st.scale = self.scale
+        st.width = self.width
         st.fingertips = scaled(self.model.fingertips(q), q, self.scale)
         st.confidence = conf
         st.age = self.frames
@@ -216,7 +230,7 @@ class HandTrack:
         for i, name in enumerate(m.dof_names):
             if name.startswith(finger + "_"):
                 q_alt[i] = self._neutral[i]
-        r = self.lm.solve(data, q_alt, K, self.rng, q_prev=None, scale=self.scale,
+        r = self.lm.solve(data, q_alt, K, self.rng, q_prev=None, scale=self.scale, width=self.width,
                           iterations=self.cfg.retry_iterations, final_pairs=False)
         seed = int(self.rng.integers(1 << 30))
         # (both scores on the same sample of the data, drawn once)
@@ -236,10 +250,11 @@ class HandTrack:
             r = self.pmf.solve(data, q0, K, self.rng, scale=self.scale, iterations=iterations)
         else:
             est = not self.scale_frozen
-            r = self.lm.solve(data, q0, K, self.rng, q_prev=q_prev, scale=self.scale, estimate_scale=est,
+            r = self.lm.solve(data, q0, K, self.rng, q_prev=q_prev, scale=self.scale, width=self.width,
+                              estimate_scale=est,
                               iterations=self.cfg.lm_iterations if iterations is None else iterations,
                               rigid_first=rigid_first, final_pairs=False)
-            self.scale = r.scale
+            self.scale, self.width = r.scale, r.width
         self._residual = r.residual_m
         # The LM's last pairing measured both coverages already (PMF: measure them afresh).
         self._coverage = (r.m2d_inliers, r.d2m_inliers) if self.cfg.solver == "lm" else None
@@ -307,15 +322,16 @@ class HandTrack:
         return q
 
     def chamfer(self, q: np.ndarray, scale: float, data: HandData, K: np.ndarray, seed: int | None = None,
-                sample: np.ndarray | None = None) -> float:
+                sample: np.ndarray | None = None, width: float | None = None) -> float:
         """Symmetric fitting error (metres): visible model -> data plus data -> visible model.
 
         Eq. 11 alone looks only from the model, so a hand fitted the wrong way round (fingers
         where the wrist is) can score well by covering part of the data; the data side catches it.
         The data side is a sample of the measurements: `sample` (points (k, 3), from
-        `_chamfer_sample`), else drawn with seed (None: the track's generator).
+        `_chamfer_sample`), else drawn with seed (None: the track's generator). width: the hand's
+        (None: the track's).
         """
-        m = self.model
+        m = self.model if width is None else self.base_model.with_width(width)
         V1 = m._skin(m._posed(q))           # the model's cached skin: read only
         V = scaled(V1, q, scale)
         vis = visible_vertices(V, vertex_normals(V1, m.faces), K)
@@ -344,7 +360,7 @@ class HandTrack:
         m = self.model
         centroid = data.points.mean(axis=0)
         sample = self._chamfer_sample(data, int(self.rng.integers(1 << 30)))
-        best, best_score = r, self.chamfer(r.q, r.scale, data, K, sample=sample)
+        best, best_score = r, self.chamfer(r.q, r.scale, data, K, sample=sample, width=r.width)
         palm2cam = m.palm_transform(r.q)
         for angle in turns:
             for shift in shifts:
@@ -358,8 +374,8 @@ class HandTrack:
                 T[:3, 3] = turn @ (palm2cam[:3, 3] - centroid) + centroid + T[:3, 0] * shift * r.scale
                 # 2. refit from there, the scale free as in the refinement.
                 rt = self.lm.solve(data, m.with_palm_transform(r.q, T), K, self.rng, scale=r.scale,
-                                   estimate_scale=True, iterations=self.cfg.init_turn_iterations)
-                score = self.chamfer(rt.q, rt.scale, data, K, sample=sample)
+                                   width=r.width, estimate_scale=True, iterations=self.cfg.init_turn_iterations)
+                score = self.chamfer(rt.q, rt.scale, data, K, sample=sample, width=rt.width)
                 if score < best_score:
                     best, best_score = rt, score
         return best
@@ -373,7 +389,7 @@ class HandTrack:
         best, best_score = None, np.inf
         hyps = self.hypotheses(data)
         for q0 in hyps:
-            r = self.lm.solve(data, q0, K, self.rng, scale=self.scale, q_prev=q0,
+            r = self.lm.solve(data, q0, K, self.rng, scale=self.scale, width=self.width, q_prev=q0,
                               iterations=self.cfg.init_iterations, rigid_first=3,
                               prior_weight=self.cfg.init_prior_weight)
             score = self.chamfer(r.q, self.scale, data, K)
@@ -381,10 +397,10 @@ class HandTrack:
                 best, best_score = r, score
         if self.cfg.solver == "pmf":
             return self._fit(data, best.q, K, None)
-        r = self.lm.solve(data, best.q, K, self.rng, scale=self.scale, estimate_scale=True,
+        r = self.lm.solve(data, best.q, K, self.rng, scale=self.scale, width=self.width, estimate_scale=True,
                           iterations=self.cfg.init_refine_iterations)
         turned = self._turned_palms(data, r, K)
-        self.scale = turned.scale
+        self.scale, self.width = turned.scale, turned.width
         self._residual = turned.residual_m
         self._observed = turned.finger_observed
         q = turned.q
@@ -699,7 +715,7 @@ def _track_worker(conn, label: str, side: str, shape: dict, cfg: TrackerConfig, 
                     # (copies: the points outlive this frame's buffer in the solver's data)
                     hand = (arrays[0].copy(), arrays[1].copy())
                 data = None if hand is None else HandData.from_depth(hand[0], hand[1], depth, K, sil, bg)
-                conn.send(("ok", track.update(data, K), (track.q, track.scale)))
+                conn.send(("ok", track.update(data, K), (track.q, track.scale, track.width)))
             except Exception as exc:      # reported to the caller, who decides
                 conn.send(("error", repr(exc), None))
             continue
@@ -719,7 +735,7 @@ def _track_worker(conn, label: str, side: str, shape: dict, cfg: TrackerConfig, 
             sil = Silhouette.from_mask(fg) if fg.any() else None
             data = HandData.from_depth(hand[0], hand[1], depth, K, sil, bg)
         try:
-            conn.send(("ok", track.update(data, K), (track.q, track.scale)))
+            conn.send(("ok", track.update(data, K), (track.q, track.scale, track.width)))
         except Exception as exc:          # reported to the caller, who decides
             conn.send(("error", repr(exc), None))
 
@@ -727,7 +743,7 @@ def _track_worker(conn, label: str, side: str, shape: dict, cfg: TrackerConfig, 
 class _RemoteTrack:
     """A HandTrack living in a worker process: the second core fits the second hand.
 
-    The local HandTrack object is kept in step (its q and scale) so that the tracker can still
+    The local HandTrack object is kept in step (its q, scale and width) so that the tracker can still
     split touching hands by the fitted skins.
     """
 
@@ -758,7 +774,8 @@ class _RemoteTrack:
                                      stdin=subprocess.DEVNULL, pass_fds=fds)
         child.close()
         self.conn = Connection(parent.detach())
-        state = {k: getattr(local, k) for k in ("q", "q_prev", "scale", "scale_frozen", "frames", "low", "_retry_turn")}
+        state = {k: getattr(local, k)
+                 for k in ("q", "q_prev", "scale", "width", "scale_frozen", "frames", "low", "_retry_turn")}
         self.conn.send((local.label, local.model.side, local.model.shape.as_dict(), cfg, lm_cfg, pmf_cfg, seed, state))
         self._bg_sent = None
 
@@ -816,7 +833,7 @@ class _RemoteTrack:
         status, st, qs = self.conn.recv()
         if status != "ok":
             raise RuntimeError(f"hand worker failed: {st}")
-        self.local.q, self.local.scale = qs
+        self.local.q, self.local.scale, self.local.width = qs
         return st
 
     def reset(self) -> None:

@@ -7,7 +7,7 @@ from conftest import fingertips_fitted_here_and_in_a_worker, shared_path
 
 from handfit import HandModel, HandShape
 from handfit.fitdata import Background, HandData, Silhouette
-from handfit.lm import LMSolver
+from handfit.lm import LMConfig, LMSolver, scaled
 from handfit.pmf import PMFConfig, PMFSolver
 from handfit.render import render
 from handfit.sensor import SensorNoise, apply_sensor
@@ -134,9 +134,36 @@ def test_left_hand_is_fitted_with_the_left_model():
     data = frame_data(truth, qt, rng)
     model = HandModel.load("left")
     q0 = model.clamp(perturbed(qt, np.random.default_rng(3)))
-    res = LMSolver(model).solve(data, q0, K, np.random.default_rng(2), iterations=15, estimate_scale=True)
+    # (the scale alone: a single frame hardly tells a hand's width from its scale, and this is
+    # about the mirrored model; the width has its own test below)
+    res = LMSolver(model, LMConfig(width_sigma=0.0)).solve(data, q0, K, np.random.default_rng(2), iterations=15,
+                                                           estimate_scale=True)
     assert res.history[0] > 3e-3
     assert res.residual_m < 3.0e-3
+
+
+def test_a_slender_hand_is_fitted_slender_not_small():
+    """A hand with fingers and palm 15 % narrower than the model's (same bone lengths): with the
+    width estimated beside the scale, the scale comes out right and so do the fingertips; with
+    the scale alone the hand is read as a smaller one."""
+    rng = np.random.default_rng(11)
+    truth = HandModel.load("right", HandShape(width=0.85, scale=0.97))
+    qt = typing_pose(truth)
+    data = frame_data(truth, qt, rng)
+    model = HandModel.load("right")
+    tips = truth.fingertips(qt)
+
+    def fit(cfg):
+        r = LMSolver(model, cfg).solve(data, qt, K, np.random.default_rng(2), iterations=30, estimate_scale=True)
+        fitted = scaled(model.with_width(r.width).fingertips(r.q), r.q, r.scale)
+        return r, float(np.linalg.norm(fitted - tips, axis=1).mean())
+
+    res, tip_err = fit(LMConfig())
+    assert res.width == pytest.approx(0.85, abs=0.04)
+    assert res.scale == pytest.approx(0.97, abs=0.015)
+    alone, alone_err = fit(LMConfig(width_sigma=0.0))
+    assert alone.width == 1.0 and alone.scale < 0.95
+    assert tip_err < alone_err - 0.5e-3
 
 
 SR305_OPEN_PALM = ["30.png", "50.png", "70.png", "90.png", "110.png", "130.png", "150.png", "170.png"]

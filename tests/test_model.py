@@ -96,6 +96,37 @@ def test_dh_matrix_is_rigid():
 
 
 @pytest.mark.parametrize("side", ["right", "left"])
+def test_forward_kinematics_is_the_product_of_each_chains_dh_matrices(side, right, left):
+    """The compiled forward kinematics against eq. 3 written out: each chain's mount times its
+    joints' D-H matrices (eq. 2), the fingers from the palm's base frame."""
+    from handfit.kinematics import REVOLUTE
+    model = right if side == "right" else left
+    sk = model.skeleton
+    rng = np.random.default_rng(3)
+    for q in random_poses(model, rng, 5):
+        pose = sk.forward(q)
+
+        def frames(chain, base):
+            out = [base]
+            for joint, dof in zip(chain.joints, chain.dofs):
+                rev = joint.kind == REVOLUTE
+                T = dh_matrices(np.array([joint.theta0 + (q[dof] if rev else 0.0)]),
+                                np.array([joint.d0 + (0.0 if rev else q[dof])]),
+                                np.array([joint.a]), np.array([joint.alpha]))[0]
+                out.append(out[-1] @ T)
+            return out
+
+        palm2world = frames(sk.chains[0], sk.chains[0].mount)[-1] @ sk.palm_tool @ sk.S
+        assert np.allclose(pose.bone2world[0], palm2world, atol=1e-12)
+        for chain in sk.chains[1:]:
+            F = frames(chain, palm2world @ chain.mount)
+            for k, bone in chain.bone_at_frame.items():
+                assert np.allclose(pose.bone2world[bone], F[k], atol=1e-12)
+            for k, name in chain.point_names.items():
+                assert np.allclose(pose.points[name], F[k][:3, 3], atol=1e-12)
+
+
+@pytest.mark.parametrize("side", ["right", "left"])
 def test_jacobian_matches_central_differences(side, right, left):
     model = right if side == "right" else left
     rng = np.random.default_rng(7)

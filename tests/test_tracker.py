@@ -194,3 +194,33 @@ def test_the_worker_builds_the_same_silhouette_as_this_process():
         assert all(s.present for s in states) and tracker._remote is remote
     finally:
         tracker.close()
+
+
+def test_a_slender_hands_width_is_estimated_and_reported():
+    """A hand 12 % narrower than the model (its bones as long): over its first frames the track
+    settles on the width as well as the scale, reports both, and fits its fingertips with them."""
+    from handfit import HandShape
+
+    truth_model = HandModel.load("right", HandShape(width=0.88))
+    truth = placed(truth_model, 0.0)
+    data, K = _rendered(truth_model, truth)
+    track = Tracker(TrackerConfig(workers=1), seed=0).tracks["right"]
+    for _ in range(8):
+        st = track.update(data, K)
+    assert st.width == track.width == track.model.shape.width
+    assert abs(st.width - 0.88) < 0.04 and abs(st.scale - 1.0) < 0.02
+    assert np.linalg.norm(st.fingertips - truth_model.fingertips(truth), axis=1).max() < 0.005
+    track.reset()                                   # a new track starts from the model's shape
+    assert track.width == 1.0 and track.model is track.base_model
+
+
+def test_the_worker_reports_its_hands_shape_back_to_this_process():
+    """The tracker splits touching hands by their fitted skins, so the right hand's shape, fitted
+    in the worker, is kept in step here."""
+    def check(tracker, states, workers):
+        local = tracker.tracks["right"]
+        assert states[1].width != 1.0                 # (it has been fitted)
+        assert (local.scale, local.width) == (states[1].scale, states[1].width)
+        assert local.model.shape.width == states[1].width
+
+    fingertips_fitted_here_and_in_a_worker(4, check)

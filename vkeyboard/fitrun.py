@@ -82,6 +82,7 @@ def fit_sequence(seq, solver: str = "lm", *, max_frames: int | None = None, seed
     residuals, tip_err, tip_lat, ms, iters = [], [], [], [], []
     lost = 0
     shapes = {h: [] for h in HANDS}
+    widths = {h: [] for h in HANDS}
     for i in range(n):
         depth = seq.depth_m(i)
         t0 = time.perf_counter()
@@ -98,6 +99,7 @@ def fit_sequence(seq, solver: str = "lm", *, max_frames: int | None = None, seed
                                  if hand_obs is not None else st.residual_m)
                 iters.append(st.iterations)
                 shapes[st.label].append(st.scale)
+                widths[st.label].append(st.width)
             if gt is not None and in_view:
                 if not st.present or st.confidence < figures.confident:
                     lost += 1
@@ -124,6 +126,7 @@ def fit_sequence(seq, solver: str = "lm", *, max_frames: int | None = None, seed
         if tip_lat:
             out["fingertip_lateral_err_mm_mean"] = _mm(np.mean(tip_lat))
     out["hand_scale"] = {h: round(float(np.median(v[-10:])), 4) for h, v in shapes.items() if v}
+    out["hand_width"] = {h: round(float(np.median(v[-10:])), 4) for h, v in widths.items() if v}
     return out
 
 
@@ -164,6 +167,7 @@ def fit_frame(depth: np.ndarray, K: np.ndarray, side: str = "right", background:
         "ms": round(ms, 1),
         "confidence": round(float(st.confidence), 3),
         "hand_scale": round(float(s), 4),
+        "hand_width": round(float(st.width), 4),
         "points": int(len(hand.points)),
         "_state": st, "_model": track.model, "_observation": obs,
     }
