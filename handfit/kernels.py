@@ -6,15 +6,23 @@ the arithmetic; as one compiled loop each does its arithmetic once, without temp
 numpy-level functions that call them (`HandModel._skin`, `mesh.vertex_normals`, ...) keep their
 signatures and validation; these take trusted, contiguous arrays and write into `out` arrays.
 
-Compiled on first use and cached on disk next to this file (numba's `cache=True`), so only the
-first process after an install pays for the compilation (a few seconds).
+Compiled on first use and cached on disk (numba's `cache=True`: next to this file, or in
+$NUMBA_CACHE_DIR), so only the first process after an install pays for the compilation (a few
+seconds). numba needs memory it may write and then execute; where a W^X policy forbids that
+(systemd's MemoryDenyWriteExecute=yes) importing this module raises a PermissionError that says so.
 
 Units as everywhere in handfit: metres, camera or world frame as the caller's arrays are.
 """
 from __future__ import annotations
 
-import numba as nb
 import numpy as np
+
+try:
+    import numba as nb
+except OSError as exc:      # llvmlite's start-up check: the process may not make memory executable
+    raise PermissionError(
+        f"handfit's compiled fitter (numba) cannot run here: {exc.strerror or exc}; allow this process "
+        "executable memory (for a systemd unit: MemoryDenyWriteExecute=no)") from None
 
 # error_model="numpy": a division by zero gives inf/nan as numpy does, with no exception check
 # in the loop; cache=True: compiled once per install, not per process.

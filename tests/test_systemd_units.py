@@ -57,7 +57,7 @@ def test_service_basics(service):
     ("NoNewPrivileges", "yes"), ("ProtectSystem", "strict"), ("ProtectHome", "yes"),
     ("PrivateNetwork", "yes"), ("PrivateTmp", "yes"), ("DevicePolicy", "closed"),
     ("CapabilityBoundingSet", ""), ("SystemCallFilter", "@system-service"),
-    ("MemoryDenyWriteExecute", "yes"), ("LockPersonality", "yes"), ("UMask", "0077"),
+    ("LockPersonality", "yes"), ("UMask", "0077"),
     ("ProtectKernelTunables", "yes"), ("ProtectKernelModules", "yes"),
     ("ProtectControlGroups", "yes"), ("RestrictNamespaces", "yes"), ("RestrictRealtime", "yes"),
     ("ProtectClock", "yes"), ("ProtectHostname", "yes"), ("SystemCallArchitectures", "native"),
@@ -65,6 +65,16 @@ def test_service_basics(service):
 ])
 def test_hardening_directive(service, key, value):
     assert value in service.get(key, []), f"{key}={value} missing from {UNIT.name}"
+
+
+def test_the_compiled_fitter_can_run_and_keep_its_cache(service):
+    """numba compiles the fitter's loops at run time: it needs executable memory it has written
+    (or it refuses to import), and a writable cache, which ProtectSystem=strict leaves only
+    under the service's own directories."""
+    assert service["MemoryDenyWriteExecute"] == ["no"]
+    cache = [v.partition("=")[2] for v in service["Environment"] if v.startswith("NUMBA_CACHE_DIR=")]
+    assert cache and cache[0].startswith(f"/var/cache/{service['CacheDirectory'][0]}/")
+    assert service["CacheDirectoryMode"] == ["0700"]
 
 
 def test_devices_and_sockets_are_the_minimum(service):
@@ -176,3 +186,21 @@ def test_sysusers_file_is_valid(tmp_path):
                             capture_output=True, text=True, timeout=60)
     assert result.returncode == 0, result.stderr
     assert "Creating user 'vkeyboard'" in result.stdout + result.stderr
+
+
+def test_without_executable_memory_the_cli_says_so_in_one_line():
+    """Under a W^X policy (prctl PR_SET_MDWE, what MemoryDenyWriteExecute=yes sets) numba cannot
+    run: the command fails with one line that says what to allow, not a traceback."""
+    import sys
+
+    code = ("import ctypes, sys\n"
+            "if ctypes.CDLL(None, use_errno=True).prctl(65, 1, 0, 0, 0) != 0:\n"
+            "    sys.exit(77)\n"
+            "from vkeyboard.cli import main\n"
+            "sys.exit(main(['demo']))\n")
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    if result.returncode == 77:
+        pytest.skip("this kernel has no PR_SET_MDWE (Linux < 6.3)")
+    lines = result.stderr.strip().splitlines()
+    assert result.returncode == 2 and len(lines) == 1, result.stderr
+    assert lines[0].startswith("vkeyboard demo: error: ") and "MemoryDenyWriteExecute=no" in lines[0]
