@@ -127,7 +127,8 @@ def main() -> None:
                 print(f"{camera:5s} seed {seed} {solver:3s}: residual {r['residual_mm_mean']:.2f} mm, fingertip error "
                       f"{r['fingertip_err_mm_mean']} mm mean / {r['fingertip_err_mm_p95']} p95, "
                       f"{r['ms_per_frame_median']:.1f} ms/frame, {r['iterations_mean']:.1f} iterations/hand, "
-                      f"lost {r['lost_frames']}, scale {r['hand_scale']} ({time.perf_counter() - t:.0f} s)")
+                      f"lost {r['lost_frames']}, scale {r['hand_scale']}, width {r['hand_width']} "
+                      f"({time.perf_counter() - t:.0f} s)")
             if camera == "top" and seed == seeds[0]:
                 lm_curve, pmf_curve = convergence_curves(seq, frame=n // 2)
                 plot({"lm": lm_curve, "pmf": pmf_curve}, Path(args.out))

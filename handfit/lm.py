@@ -95,8 +95,9 @@ class LMConfig:
 
 @dataclass
 class FitResult:
-    """q: (30,) pose; scale: overall scale factor; width: HandShape.width fitted; residual_m: eq. 11 over the visible vertices;
-    iterations: steps taken; history: residual_m before each step and after the last;
+    """q: (30,) pose; scale: overall scale factor; width: the HandShape.width fitted with;
+    residual_m: eq. 11 over the visible vertices; iterations: steps taken; history: residual_m
+    before each step and after the last;
     m2d_inliers / d2m_inliers: fractions of pairs within LMConfig.inlier_m;
     finger_observed: (5,) thumb..little, 0..1: how much of each finger's last phalanx the camera
         sees with a measurement on it (LMConfig.observed_fraction of its vertices counts as 1)."""
@@ -542,7 +543,8 @@ class LMSolver:
     def _prior_hessian(self, n: int, temporal: bool) -> np.ndarray:
         """(n, n) a fresh copy of the priors' constant Hessian (all but the collisions): the
         temporal prior (when there is a previous pose), the twists, the DIP-PIP coupling and, for
-        n >= 31, the scale (n = 32: and the width). Every entry is the same sum, in the same order, as added term by term."""
+        n >= 31, the scale (n = 32: and the width). Every entry is the same sum, in the same order,
+        as added term by term."""
         key = (n, temporal, self._prior_weight)
         H = self._prior_H.get(key)
         if H is None:

@@ -57,7 +57,8 @@ def run_fit(args: argparse.Namespace) -> int:
     if "fingertip_err_mm_mean" in figures:
         print(f"  fingertip error: {figures['fingertip_err_mm_mean']} mm mean, {figures['fingertip_err_mm_p95']} mm p95")
     print(f"  {figures['ms_per_frame_median']} ms per frame (median), {figures['iterations_mean']} iterations per hand")
-    print(f"  lost frames: {figures['lost_frames']}; hand scale: {figures['hand_scale']}, width: {figures.get('hand_width')}")
+    print(f"  lost frames: {figures['lost_frames']}; hand scale: {figures['hand_scale']}, "
+          f"width: {figures.get('hand_width')}")
     return 0
 
 
