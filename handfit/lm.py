@@ -85,7 +85,7 @@ class LMConfig:
     # With the scale, the width of fingers and palm (HandShape.width): hands differ in how
     # slender they are, and with the scale alone a slender hand is fitted as a small one, its
     # fingers too short. 0 turns it off (the scale alone).
-    width_sigma: float = 0.12           # the pull towards the model's own width
+    width_sigma: float = 0.06           # the pull towards the model's own width (hands vary ~6 %)
     step_sigma_width: float = 0.03
     width_range: tuple[float, float] = (0.7, 1.3)
     # A fingertip counts as seen when this fraction of its last phalanx's vertices is visible with
