@@ -224,11 +224,7 @@ class Skeleton:
         self._point_names = ["wrist"] + names
         self._finger_point = (np.array(pk), np.array(pc))
         self._is_rev_dofs = self._is_rev_dof()
-        # dh_matrices' entries that do not depend on q: row 2 (0, sin alpha, cos alpha), row 3.
         self._cos_alpha, self._sin_alpha = np.cos(self._alpha), np.sin(self._alpha)
-        const = np.zeros((len(self._alpha), 16))
-        const[:, 9], const[:, 10], const[:, 15] = self._sin_alpha, self._cos_alpha, 1.0
-        self._dh_constant = const
         palm = self.chains[0]
         as_int = lambda *rows: np.ascontiguousarray(np.array(rows, dtype=np.int64))
         # `kernels.forward_kinematics`' arguments before q, contiguous and typed once
