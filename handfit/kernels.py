@@ -30,6 +30,22 @@ _jit = nb.njit(cache=True, nogil=True, error_model="numpy")
 
 
 @_jit
+def _blend(G34, bone_index, bone_weight, v, x, y, z, translate):
+    """sum_k w_k G_k [x, y, z, translate] over vertex v's bones (translate 1: a point, 0: a
+    direction, which only the rotations carry)."""
+    ox = oy = oz = 0.0
+    for k in range(bone_index.shape[1]):
+        w = bone_weight[v, k]
+        if w == 0.0:
+            continue
+        g = G34[bone_index[v, k]]
+        ox += w * (g[0, 0] * x + g[0, 1] * y + g[0, 2] * z + g[0, 3] * translate)
+        oy += w * (g[1, 0] * x + g[1, 1] * y + g[1, 2] * z + g[1, 3] * translate)
+        oz += w * (g[2, 0] * x + g[2, 1] * y + g[2, 2] * z + g[2, 3] * translate)
+    return ox, oy, oz
+
+
+@_jit
 def skin(G34, bone_index, bone_weight, rest, idx, out):
     """Linear blend skinning (eq. 1) of the rest vertices idx.
 
@@ -39,17 +55,8 @@ def skin(G34, bone_index, bone_weight, rest, idx, out):
     """
     for r in range(idx.shape[0]):
         v = idx[r]
-        x, y, z = rest[v, 0], rest[v, 1], rest[v, 2]
-        ox = oy = oz = 0.0
-        for k in range(bone_index.shape[1]):
-            w = bone_weight[v, k]
-            if w == 0.0:
-                continue
-            g = G34[bone_index[v, k]]
-            ox += w * (g[0, 0] * x + g[0, 1] * y + g[0, 2] * z + g[0, 3])
-            oy += w * (g[1, 0] * x + g[1, 1] * y + g[1, 2] * z + g[1, 3])
-            oz += w * (g[2, 0] * x + g[2, 1] * y + g[2, 2] * z + g[2, 3])
-        out[r, 0], out[r, 1], out[r, 2] = ox, oy, oz
+        out[r, 0], out[r, 1], out[r, 2] = _blend(G34, bone_index, bone_weight, v, rest[v, 0], rest[v, 1],
+                                                 rest[v, 2], 1.0)
 
 
 @_jit
@@ -59,17 +66,7 @@ def skin_directions(G34, bone_index, bone_weight, D, idx, out):
     d). out: (n, 3), written; other arguments as `skin`."""
     for r in range(idx.shape[0]):
         v = idx[r]
-        x, y, z = D[v, 0], D[v, 1], D[v, 2]
-        ox = oy = oz = 0.0
-        for k in range(bone_index.shape[1]):
-            w = bone_weight[v, k]
-            if w == 0.0:
-                continue
-            g = G34[bone_index[v, k]]
-            ox += w * (g[0, 0] * x + g[0, 1] * y + g[0, 2] * z)
-            oy += w * (g[1, 0] * x + g[1, 1] * y + g[1, 2] * z)
-            oz += w * (g[2, 0] * x + g[2, 1] * y + g[2, 2] * z)
-        out[r, 0], out[r, 1], out[r, 2] = ox, oy, oz
+        out[r, 0], out[r, 1], out[r, 2] = _blend(G34, bone_index, bone_weight, v, D[v, 0], D[v, 1], D[v, 2], 0.0)
 
 
 @_jit

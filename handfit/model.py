@@ -15,7 +15,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from .anatomy import FINGERS, HandShape, default_anatomy
+from .anatomy import FINGERS, HandAnatomy, HandShape, default_anatomy
 from . import kernels
 from .mesh import vertex_normals
 from .skeleton import BONE_NAMES, DOF_NAMES, LIMITS, N_BONES, N_DOF, Pose, Skeleton
@@ -44,7 +44,7 @@ class HandModel:
         self.side = side
         self.shape = shape
         anatomy = default_anatomy(shape)
-        self.anatomy = anatomy
+        self._anatomy: HandAnatomy | None = anatomy
         self.skeleton = Skeleton(anatomy, mirror=(side == "left"))
         skin = build_skin(anatomy)
         mirror = np.array([-1.0, 1.0, 1.0]) if side == "left" else np.ones(3)
@@ -89,6 +89,13 @@ class HandModel:
         return HandModel(self.side, shape)
 
     @property
+    def anatomy(self) -> HandAnatomy:
+        """The parametric description of this hand's shape (see anatomy.default_anatomy)."""
+        if self._anatomy is None:
+            self._anatomy = default_anatomy(self.shape)
+        return self._anatomy
+
+    @property
     def width_direction(self) -> np.ndarray:
         """(V, 3) how far each rest vertex moves per unit of shape.width, palm frame (metres).
 
@@ -113,7 +120,7 @@ class HandModel:
         shape = replace(self.shape, width=width)        # (HandShape checks the range)
         out = copy.copy(self)
         out.shape = shape
-        out.anatomy = default_anatomy(shape)
+        out._anatomy = None                 # (built when asked for: the solvers never ask)
         out.rest_vertices = self.rest_vertices + (width - self.shape.width) * self.width_direction
         out._cache = None
         return out

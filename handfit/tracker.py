@@ -142,7 +142,8 @@ class HandTrack:
 
     @width.setter
     def width(self, value: float) -> None:
-        self.model = self.base_model.with_width(value)
+        if value != self.model.shape.width:      # (a new model also starts a new pose cache)
+            self.model = self.base_model.with_width(value)
 
     def reset(self) -> None:
         self._retry_turn = 0
