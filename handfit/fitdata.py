@@ -10,12 +10,14 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import cv2
 import numpy as np
 from scipy.spatial import cKDTree
 
 from . import kernels
+from .nearest import MEASUREMENT_CELL_M, PointGrid
 
 
 def pixels_of(X: np.ndarray, K: np.ndarray) -> np.ndarray:
@@ -117,7 +119,9 @@ class Background:
 @dataclass
 class HandData:
     """points: (n, 3) float64 camera frame metres; normals: (n, 3) unit, towards the camera;
-    silhouette: where the image shows hands (None: no silhouette term)."""
+    silhouette: where the image shows hands (None: no silhouette term); tree and grid: exact
+    nearest-neighbour indexes over the points (the grid answers the LM solver's many small queries
+    quicker)."""
 
     points: np.ndarray
     normals: np.ndarray
@@ -126,6 +130,20 @@ class HandData:
     background: Background | None = None
     boundary: np.ndarray | None = None      # (n,) bool: the point lies on the outline of the data
     image_size: tuple[int, int] | None = None   # (H, W) of the depth image the points came from
+
+    @cached_property
+    def grid(self) -> PointGrid:
+        return PointGrid(self.points, cell_m=MEASUREMENT_CELL_M)
+
+    def nearest(self, X: np.ndarray, search_m: float = 0.03) -> tuple[np.ndarray, np.ndarray]:
+        """The nearest measurement of each point of X (n, 3), exactly: (dist (n,) metres, idx (n,)).
+        The grid answers the points within search_m of the data (a fitted hand's, nearly all of
+        them); the tree the rest, whose ring search through empty cells would be the slower."""
+        d, j = self.grid.query(X, search_m)
+        far = np.flatnonzero(j == len(self.points))
+        if len(far):
+            d[far], j[far] = self.tree.query(np.asarray(X).take(far, axis=0))
+        return d, j
 
     def in_image(self, X: np.ndarray, K: np.ndarray, margin_px: float = 2.0,
                  uv: np.ndarray | None = None) -> np.ndarray:

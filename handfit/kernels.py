@@ -410,3 +410,120 @@ def forward_kinematics(q, dof_of_joint, theta0, d0, a, cos_alpha, sin_alpha, is_
         k, c = finger_point[0, r], finger_point[1, r]
         for i in range(3):
             points[r + 1, i] = frames[k, c, i, 3]
+
+
+@_jit
+def bounds(points, lo, hi):
+    """Written: lo, hi (3,) the per-axis minimum and maximum of points (n, 3), n >= 1. Returns
+    False if a coordinate is not finite."""
+    for a in range(3):
+        lo[a] = hi[a] = points[0, a]
+    finite = True
+    for i in range(points.shape[0]):
+        for a in range(3):
+            x = points[i, a]
+            if not np.isfinite(x):
+                finite = False
+            if x < lo[a]:
+                lo[a] = x
+            if x > hi[a]:
+                hi[a] = x
+    return finite
+
+
+@_jit
+def grid_build(points, lo, inv_cell, nx, ny, nz, start, order):
+    """A counting sort of points (n, 3) into a uniform grid of nx * ny * nz cells (cell c =
+    (ix ny + iy) nz + iz, ix = floor((x - lo) inv_cell), clamped into the grid).
+    Written: start (nx ny nz + 1,): cell c holds order[start[c]:start[c + 1]]; order (n,)."""
+    n = points.shape[0]
+    cell = np.empty(n, np.int64)
+    start[:] = 0
+    for i in range(n):
+        ix = min(max(int(np.floor((points[i, 0] - lo[0]) * inv_cell)), 0), nx - 1)
+        iy = min(max(int(np.floor((points[i, 1] - lo[1]) * inv_cell)), 0), ny - 1)
+        iz = min(max(int(np.floor((points[i, 2] - lo[2]) * inv_cell)), 0), nz - 1)
+        c = (ix * ny + iy) * nz + iz
+        cell[i] = c
+        start[c + 1] += 1
+    for c in range(nx * ny * nz):
+        start[c + 1] += start[c]
+    fill = start[:-1].copy()
+    for i in range(n):          # in index order within each cell
+        order[fill[cell[i]]] = i
+        fill[cell[i]] += 1
+
+
+@_jit
+def _scan_cell(points, order, start, c, x, y, z, best, bi):
+    n = points.shape[0]
+    for j in range(start[c], start[c + 1]):
+        p = order[j]
+        dx = x - points[p, 0]
+        dy = y - points[p, 1]
+        dz = z - points[p, 2]
+        d2 = dx * dx + dy * dy + dz * dz
+        if d2 < best or (d2 == best and p < bi < n):
+            best, bi = d2, p
+    return best, bi
+
+
+@_jit
+def _gap(f, i):
+    """How far (in cells) grid coordinate f lies outside cell i's extent [i, i + 1]."""
+    if f < i:
+        return i - f
+    if f > i + 1:
+        return f - (i + 1)
+    return 0.0
+
+
+@_jit
+def grid_query(points, order, start, lo, cell, nx, ny, nz, X, bound, dist, idx):
+    """Exact nearest neighbour of each row of X (m, 3) among points, by `grid_build`'s grid:
+    the cells around X's cell ring by ring (ring k: Chebyshev distance k in cells), until no
+    unsearched cell can hold a nearer point. Ties go to the lower index. Written: dist (m,) and
+    idx (m,); none within bound: inf and n (as scipy's cKDTree.query)."""
+    n = points.shape[0]
+    for r in range(X.shape[0]):
+        x, y, z = X[r, 0], X[r, 1], X[r, 2]
+        fx, fy, fz = (x - lo[0]) / cell, (y - lo[1]) / cell, (z - lo[2]) / cell
+        cx, cy, cz = int(np.floor(fx)), int(np.floor(fy)), int(np.floor(fz))
+        best, bi = bound * bound, n
+        # the first ring that reaches the grid, and the one that covers it all
+        k0 = max(0, cx - (nx - 1), -cx, cy - (ny - 1), -cy, cz - (nz - 1), -cz)
+        k1 = max(cx, nx - 1 - cx, cy, ny - 1 - cy, cz, nz - 1 - cz)
+        for k in range(k0, k1 + 1):
+            if k > 0:
+                # every point of ring k or beyond is at least this far away, along some axis
+                lb = min(cx + k - fx, fx - cx + k - 1, cy + k - fy, fy - cy + k - 1,
+                         cz + k - fz, fz - cz + k - 1) * cell
+                if lb * lb > best:
+                    break
+            for ix in range(max(cx - k, 0), min(cx + k, nx - 1) + 1):
+                edge_x = ix == cx - k or ix == cx + k
+                gx = _gap(fx, ix) * cell
+                gx *= gx
+                if gx > best:           # (a cell's box further than the best so far: skipped)
+                    continue
+                for iy in range(max(cy - k, 0), min(cy + k, ny - 1) + 1):
+                    gy = _gap(fy, iy) * cell
+                    gy = gx + gy * gy
+                    if gy > best:
+                        continue
+                    base = (ix * ny + iy) * nz
+                    if edge_x or iy == cy - k or iy == cy + k:
+                        for iz in range(max(cz - k, 0), min(cz + k, nz - 1) + 1):
+                            gz = _gap(fz, iz) * cell
+                            if gy + gz * gz <= best:
+                                best, bi = _scan_cell(points, order, start, base + iz, x, y, z, best, bi)
+                    else:
+                        for iz in (cz - k, cz + k):
+                            if 0 <= iz < nz and (k > 0 or iz == cz - k):
+                                gz = _gap(fz, iz) * cell
+                                if gy + gz * gz <= best:
+                                    best, bi = _scan_cell(points, order, start, base + iz, x, y, z, best, bi)
+        if bi == n:
+            dist[r], idx[r] = np.inf, n
+        else:
+            dist[r], idx[r] = np.sqrt(best), bi

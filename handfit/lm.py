@@ -25,12 +25,12 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from . import kernels
 from .fitdata import HandData, pixels_of, visible_vertices
 from .mesh import incident_faces, nearest_facets, vertex_normals
 from .model import HandModel
+from .nearest import VERTEX_CELL_M, PointGrid
 
 # Neighbouring fingers: their PIP, DIP and tip centres must stay a finger's width apart.
 _COLLISION_PAIRS = [(a, b, j) for a, b in (("index", "middle"), ("middle", "ring"), ("ring", "little"))
@@ -241,7 +241,7 @@ class LMSolver:
             if len(strict) > c.model_samples:
                 strict = np.sort(rng.choice(strict, c.model_samples, replace=False))
             # 2. model -> data: every clearly visible vertex.
-            d1, j1 = data.tree.query(Vv.take(strict, axis=0))
+            d1, j1 = data.nearest(Vv.take(strict, axis=0), c.max_pair_m)
             history.append(float(np.mean(d1)))
             ok1 = d1 < c.max_pair_m
             if c.normal_agreement > -1.0:       # a partner on another finger faces another way
@@ -250,9 +250,10 @@ class LMSolver:
                 ok1 &= ~data.boundary[j1]
             # 3. data -> model.
             ds = rng.choice(len(data.points), min(c.data_samples, len(data.points)), replace=False)
-            # (a tree built for one query: the unbalanced build is quicker, the neighbours the same)
-            d2, k2 = cKDTree(Vv, balanced_tree=False, compact_nodes=False).query(data.points.take(ds, axis=0))
+            # (beyond max_pair_m a measurement has no partner, so the search stops there)
+            d2, k2 = PointGrid(Vv, cell_m=VERTEX_CELL_M).query(data.points.take(ds, axis=0), c.max_pair_m)
             ok2 = d2 < c.max_pair_m
+            k2[~ok2] = 0       # (a valid row; these pairs are dropped)
             if c.normal_agreement > -1.0:
                 ok2 &= np.einsum("ij,ij->i", Nv.take(k2, axis=0), data.normals.take(ds, axis=0)) > c.normal_agreement
             stats = (float(np.mean(d1 < c.inlier_m)), float(np.mean(d2 < c.inlier_m)))
@@ -387,7 +388,7 @@ class LMSolver:
         tips = vis[groups >= 0]
         if not len(tips):
             return np.zeros(5)
-        d, _ = data.tree.query(V[tips], distance_upper_bound=self.cfg.inlier_m)
+        d, _ = data.grid.query(V[tips], self.cfg.inlier_m)
         seen = np.bincount(self._tip_group[tips][np.isfinite(d)], minlength=5)
         return np.clip(seen / (self.cfg.observed_fraction * self._tip_group_size), 0.0, 1.0)
 

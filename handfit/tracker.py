@@ -34,6 +34,7 @@ from .fitdata import Background, HandData, Silhouette, visible_vertices
 from .lm import LMConfig, LMSolver, scaled
 from .mesh import vertex_normals
 from .model import HandModel
+from .nearest import VERTEX_CELL_M, PointGrid
 from .pmf import PMFConfig, PMFSolver
 from .skeleton import DOF_NAMES
 
@@ -274,9 +275,10 @@ class HandTrack:
         vis = visible_vertices(V, vertex_normals(V1, m.faces), K)
         if len(vis) < 20:
             return 0.0
-        d1, _ = data.tree.query(V[vis])
+        # (only which pairs lie within inlier_m counts: the searches stop there)
+        d1, _ = data.grid.query(V[vis], self.cfg.inlier_m)
         sample = self.rng.choice(len(data.points), min(600, len(data.points)), replace=False)
-        d2, _ = cKDTree(V[vis], balanced_tree=False, compact_nodes=False).query(data.points[sample])
+        d2, _ = PointGrid(V[vis], cell_m=VERTEX_CELL_M).query(data.points[sample], self.cfg.inlier_m)
         return self._confidence_from(np.mean(d1 < self.cfg.inlier_m), np.mean(d2 < self.cfg.inlier_m))
 
     # -- initialisation from the point cloud ------------------------------------------------------
@@ -339,10 +341,10 @@ class HandTrack:
         if len(vis) < 20:
             return float("inf")
         Vv = V.take(vis, axis=0)
-        d1, _ = data.tree.query(Vv)
+        d1, _ = data.nearest(Vv)
         if sample is None:
             sample = self._chamfer_sample(data, seed)
-        d2, _ = cKDTree(Vv, balanced_tree=False, compact_nodes=False).query(sample)
+        d2, _ = PointGrid(Vv, cell_m=VERTEX_CELL_M).query(sample)
         return float(np.mean(d1) + np.mean(d2))
 
     def _chamfer_sample(self, data: HandData, seed: int | None = None) -> np.ndarray:
