@@ -527,3 +527,59 @@ def grid_query(points, order, start, lo, cell, nx, ny, nz, X, bound, dist, idx):
             dist[r], idx[r] = np.inf, n
         else:
             dist[r], idx[r] = np.sqrt(best), bi
+
+
+@_jit
+def prior_terms(q, q_prev, has_prev, temporal_w, twist, twist_sigma, dip, pip, dip_ratio, dip_sigma,
+                joints, coll_a, coll_b, coll_min, coll_sigma, s, scale_sigma, w, w0, width_sigma, n,
+                g, D, dist):
+    """The LM solver's prior residuals at pose q (30,), scale s and width w: their cost, and
+    their gradient added into g (n,) (n: 30, 31 with the scale, 32 with the width too).
+
+    - temporal: (q - q_prev) temporal_w (30,), when has_prev;
+    - twist: q[twist] / twist_sigma;
+    - DIP-PIP coupling: (q[dip] - dip_ratio q[pip]) / dip_sigma;
+    - collisions: for each pair i, joints[coll_a[i]] and joints[coll_b[i]] ((m, 3) joint centres at
+      scale 1, scaled here about the wrist q[:3]) closer than coll_min s cost
+      ((coll_min s - |d|) / coll_sigma)^2 / 2; their gradient needs the joint Jacobian, which
+      the caller adds from D (pairs, 3) (the offsets a - b) and dist (pairs,) (|d|), written;
+    - scale (s - 1) / scale_sigma and width (w - w0) / width_sigma, for n >= 31 and n == 32.
+    """
+    cost = 0.0
+    if has_prev:
+        for i in range(30):
+            r = (q[i] - q_prev[i]) * temporal_w[i]
+            cost += 0.5 * r * r
+            g[i] += temporal_w[i] * r
+    for k in twist:
+        r = q[k] / twist_sigma
+        cost += 0.5 * r * r
+        g[k] += r / twist_sigma
+    kd = 1.0 / dip_sigma
+    kp = -dip_ratio * kd
+    for j in range(dip.shape[0]):
+        r = (q[dip[j]] - dip_ratio * q[pip[j]]) / dip_sigma
+        cost += 0.5 * r * r
+        g[dip[j]] += kd * r
+        g[pip[j]] += kp * r
+    for i in range(coll_a.shape[0]):
+        a, b = coll_a[i], coll_b[i]
+        d2 = 0.0
+        for x in range(3):
+            # (s (a - t) + t) - (s (b - t) + t), as the scaled points' difference
+            D[i, x] = (s * (joints[a, x] - q[x]) + q[x]) - (s * (joints[b, x] - q[x]) + q[x])
+            d2 += D[i, x] * D[i, x]
+        dist[i] = np.sqrt(d2)
+        gap = coll_min * s - dist[i]
+        if gap > 0.0:
+            r = gap / coll_sigma
+            cost += 0.5 * r * r
+    if n >= 31:
+        r = (s - 1.0) / scale_sigma
+        cost += 0.5 * r * r
+        g[30] += r / scale_sigma
+    if n == 32:
+        r = (w - w0) / width_sigma
+        cost += 0.5 * r * r
+        g[31] += r / width_sigma
+    return cost

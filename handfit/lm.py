@@ -8,9 +8,9 @@ Per iteration, at the current pose q (and hand scale s):
    normal of the facet around it that the measurement lies on (pulls in fingers the model has not
    yet reached);
 4. priors, as residuals: a temporal prior towards the previous frame, the small finger twists
-   towards zero, joint limits (soft, plus clamping), fingers that must not interpenetrate
-   (neighbouring joint centres at least a finger's width apart) and, when the scale is
-   estimated, the scale towards 1;
+   towards zero, the DIP following the PIP, fingers that must not interpenetrate (neighbouring
+   joint centres at least a finger's width apart) and, when the shape is estimated, the scale
+   towards 1 and the width towards the model's; joint limits by clamping every pose tried;
 5. robust (Huber) weights, the damped normal equations (J^T W J + mu diag) dq = -J^T W r, the step
    accepted if it lowers the cost on the same pairs (mu shrinks) or rejected (mu grows).
 
@@ -76,7 +76,6 @@ class LMConfig:
     silhouette_samples: int = 300
     silhouette_weight: float = 1.0
     desk_tolerance_m: float = 0.003     # skin may sink this far into the desk (soft pad, noise)
-    limit_sigma: float = 0.02
     collision_min_m: float = 0.015
     collision_sigma_m: float = 0.002
     scale_sigma: float = 0.08
@@ -474,72 +473,42 @@ class LMSolver:
 
     def _priors(self, q, s, w, q_prev, n, cost_only=False, posed=None):
         """Prior residuals as (H, g, cost) additions over n parameters (30 DOF, then the scale s
-        and the width w when estimated), or the cost alone. posed: the model's posed cache entry
-        at q, when the caller has it."""
+        and the width w when estimated), or the cost alone (`kernels.prior_terms`): a temporal
+        prior towards q_prev, the small finger twists towards zero, the DIP following the PIP
+        (where the distal phalanx is seen end-on its angle is unobservable), neighbouring fingers
+        kept apart, and the shape towards the model's own. (Joint limits need no term: every q
+        the solver tries is clamped into them.) posed: the model's posed cache entry at q, when
+        the caller has it."""
         c = self.cfg
-        if not cost_only:
-            # The priors' Hessian is constant but for the collisions: made once per kind of solve.
-            H = self._prior_hessian(n, q_prev is not None)
-            g = np.zeros(n)
-        cost = 0.0
-        # temporal prior
-        if q_prev is not None:
-            tw = self._temporal_w * self._prior_weight
-            r = (q - q_prev) * tw
-            cost += 0.5 * r @ r
-            if not cost_only:
-                g[:30] += tw * r
-        # finger twists towards zero
-        r = q[self._twist] / c.twist_sigma
-        cost += 0.5 * r @ r
-        if not cost_only:
-            g[self._twist] += r / c.twist_sigma
-        # DIP-PIP coupling: where the distal phalanx is seen end-on its angle is unobservable
-        r = (q[self._dip] - c.dip_pip_ratio * q[self._pip]) / c.dip_coupling_sigma
-        cost += 0.5 * r @ r
-        if not cost_only:
-            k = 1.0 / c.dip_coupling_sigma
-            kp = -c.dip_pip_ratio * k
-            g[self._dip] += k * r
-            g[self._pip] += kp * r
-        # soft limits (the hard clamp keeps q inside; this keeps steps from pushing against it)
-        over = np.maximum(q - self._hi, 0) + np.minimum(q - self._lo, 0)
-        if over.any():       # (a clamped q never is: adding 0.0 would change nothing)
-            cost += 0.5 * np.sum((over / c.limit_sigma) ** 2)
-        # interpenetration of neighbouring fingers
         if posed is None:
             P = self.model.joint_positions(q, self._collision_idx)
         else:
             P = posed.pose.point_array.take(self._collision_idx, axis=0)
-        P = scaled(P, q, s)
-        D = P[self._coll_a] - P[self._coll_b]                                   # (9, 3)
-        # |d| per pair as a (1, 3) @ (3, 1) product each: the same rounding as np.linalg.norm(d)
-        dist = np.sqrt((D[:, None, :] @ D[:, :, None])[:, 0, 0])
+        g = np.zeros(n)
+        D = np.empty((len(self._coll_a), 3))
+        dist = np.empty(len(self._coll_a))
+        has_prev = q_prev is not None
+        cost = kernels.prior_terms(
+            q, q_prev if has_prev else q, has_prev, self._temporal_w * self._prior_weight, self._twist,
+            c.twist_sigma, self._dip, self._pip, c.dip_pip_ratio, c.dip_coupling_sigma, P, self._coll_a,
+            self._coll_b, c.collision_min_m, c.collision_sigma_m, s, c.scale_sigma, w, self.model.shape.width,
+            c.width_sigma, n, g, D, dist)
+        if cost_only:
+            return cost
+        # The priors' Hessian is constant but for the collisions: made once per kind of solve.
+        H = self._prior_hessian(n, has_prev)
         gaps = c.collision_min_m * s - dist
-        near = gaps > 0
-        if near.any():
-            close = np.flatnonzero(near)
-            Jp = None if cost_only else self.model.joint_jacobian(q, _COLLISION_NAMES)[1]
+        close = np.flatnonzero(gaps > 0)
+        if len(close):
+            Jp = self.model.joint_jacobian(q, _COLLISION_NAMES)[1]
             for i in close:
                 ia, ib = self._coll_a[i], self._coll_b[i]
                 r = gaps[i] / c.collision_sigma_m
-                cost += 0.5 * r * r
-                if not cost_only:
-                    u = D[i] / max(dist[i], 1e-9)
-                    row = -(u @ (Jp[ia] - Jp[ib])) * np.r_[np.ones(3), np.full(27, s)] / c.collision_sigma_m
-                    H[:30, :30] += np.outer(row, row)
-                    g[:30] += row * r
-        if n >= 31:
-            r = (s - 1.0) / c.scale_sigma
-            cost += 0.5 * r * r
-            if not cost_only:
-                g[30] += r / c.scale_sigma
-        if n == 32:
-            r = (w - self.model.shape.width) / c.width_sigma
-            cost += 0.5 * r * r
-            if not cost_only:
-                g[31] += r / c.width_sigma
-        return cost if cost_only else (H, g, cost)
+                u = D[i] / max(dist[i], 1e-9)
+                row = -(u @ (Jp[ia] - Jp[ib])) * np.r_[np.ones(3), np.full(27, s)] / c.collision_sigma_m
+                H[:30, :30] += np.outer(row, row)
+                g[:30] += row * r
+        return H, g, cost
 
     def _prior_hessian(self, n: int, temporal: bool) -> np.ndarray:
         """(n, n) a fresh copy of the priors' constant Hessian (all but the collisions): the

@@ -539,6 +539,13 @@ class Tracker:
                                   background_threshold_m)
             except (OSError, EOFError, ValueError) as exc:
                 remote = self._drop_worker(exc)
+        # This process's hands' data first (their silhouette is added below): while the worker
+        # is still building the silhouette, this process has its own work to do.
+        for label, (points, pixels) in hands.items():
+            if remote is not None and label == "right":
+                continue
+            per_label[label] = HandData.from_depth(points, pixels, observation.depth_filtered,
+                                                   observation.K, None, bg)
         have_sil = False
         if remote is not None and framed:
             try:
@@ -549,11 +556,9 @@ class Tracker:
             # (after the worker has its frame: it builds its own silhouette meanwhile)
             fg = observation.depth_filtered > 0
             sil = Silhouette.from_mask(fg) if fg.any() else None
-        for label, (points, pixels) in hands.items():
-            if remote is not None and label == "right":
-                continue
-            per_label[label] = HandData.from_depth(points, pixels, observation.depth_filtered,
-                                                   observation.K, sil, bg)
+        for data in per_label.values():
+            if data is not None:
+                data.silhouette = sil
         left = self.tracks["left"].update(per_label["left"], observation.K)
         right = None
         if remote is not None:
