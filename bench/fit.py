@@ -4,8 +4,9 @@ For each camera preset a sequence is simulated with the MakeHuman skin (so the f
 profit from knowing the skin that made the data; our own skin when ../shared/data is absent, and
 the output says so), default sensor noise and the typist's varied hand shapes. Both solvers
 track both hands through the same frames. Printed per camera and solver: eq. 11 residual against
-every pixel, fingertip error, ms per frame, iterations; then the speed ratio. A PNG like the
-paper's Figure 9 (residual against iterations, both solvers from the same start) is written.
+every pixel, fingertip error, ms per frame (with the preprocessing both share, and the fitting
+alone), iterations; then the speed ratios. A PNG like the paper's Figure 9 (residual against
+iterations, both solvers from the same start) is written.
 
     python bench/fit.py [--frames 45] [--seeds 3,4,5] [--out bench/fit_convergence.png]
 
@@ -113,7 +114,8 @@ def main() -> None:
         ap.error("--seeds names no seed")
     skin = str(MAKEHUMAN) if MAKEHUMAN.exists() else None
     print(f"skin of the data: {'MakeHuman (not the fitter’s)' if skin else 'our own (MakeHuman data absent)'}")
-    keys = ("residual_mm_mean", "fingertip_err_mm_mean", "fingertip_err_mm_p95", "ms_per_frame_median")
+    keys = ("residual_mm_mean", "fingertip_err_mm_mean", "fingertip_err_mm_p95", "ms_per_frame_median",
+            "fit_ms_per_frame_median")
     ratios = []
     for camera in ("top", "front"):
         per_seed = {"lm": [], "pmf": []}
@@ -126,7 +128,8 @@ def main() -> None:
                 per_seed[solver].append([float(r[k]) for k in keys])
                 print(f"{camera:5s} seed {seed} {solver:3s}: residual {r['residual_mm_mean']:.2f} mm, fingertip error "
                       f"{r['fingertip_err_mm_mean']} mm mean / {r['fingertip_err_mm_p95']} p95, "
-                      f"{r['ms_per_frame_median']:.1f} ms/frame, {r['iterations_mean']:.1f} iterations/hand, "
+                      f"{r['ms_per_frame_median']:.1f} ms/frame ({r['fit_ms_per_frame_median']:.1f} fitting), "
+                      f"{r['iterations_mean']:.1f} iterations/hand, "
                       f"lost {r['lost_frames']}, scale {r['hand_scale']}, width {r['hand_width']} "
                       f"({time.perf_counter() - t:.0f} s)")
             if camera == "top" and seed == seeds[0]:
@@ -137,15 +140,19 @@ def main() -> None:
                       f"plot: {args.out}")
         # Each seed's solvers ran on the same frames one after the other: the ratio of the means.
         mean = {solver: np.mean(rows, axis=0) for solver, rows in per_seed.items()}
+        # Per frame: the preprocessing included (as `vkeyboard fit` reports it), and the fitting
+        # alone (the tracker's update: what the solvers differ in; the preprocessing is shared).
         ratio = mean["pmf"][3] / mean["lm"][3]
-        ratios.append(ratio)
+        fit_ratio = mean["pmf"][4] / mean["lm"][4]
+        ratios.append((ratio, fit_ratio))
         for solver in ("lm", "pmf"):
             m = mean[solver]
             print(f"{camera:5s} {solver:3s} mean over seeds {args.seeds}: residual {m[0]:.2f} mm, fingertip error "
-                  f"{m[1]:.1f} mm mean / {m[2]:.1f} p95, {m[3]:.1f} ms/frame")
-        print(f"{camera:5s} lm is {ratio:.1f}x faster per frame than pmf; residual lm {mean['lm'][0]:.2f} vs "
-              f"pmf {mean['pmf'][0]:.2f} mm")
-    print(f"speed ratio pmf/lm: {', '.join(f'{r:.1f}' for r in ratios)}")
+                  f"{m[1]:.1f} mm mean / {m[2]:.1f} p95, {m[3]:.1f} ms/frame ({m[4]:.1f} fitting)")
+        print(f"{camera:5s} lm is {ratio:.1f}x faster per frame than pmf ({fit_ratio:.1f}x in the fitting alone); "
+              f"residual lm {mean['lm'][0]:.2f} vs pmf {mean['pmf'][0]:.2f} mm")
+    print(f"speed ratio pmf/lm per frame: {', '.join(f'{r:.1f}' for r, _ in ratios)}; "
+          f"fitting alone: {', '.join(f'{f:.1f}' for _, f in ratios)}")
 
 
 if __name__ == "__main__":

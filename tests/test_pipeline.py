@@ -74,6 +74,8 @@ def test_fit_reports_its_figures(capsys, typed_front):
     assert res["frames"] == 20 and res["solver"] == "lm" and res["lost_frames"] == 0
     assert res["residual_mm_mean"] < 3.0
     assert res["fingertip_err_mm_mean"] < 10.0
+    # the fitting alone is part of the frame's time, which includes the preprocessing
+    assert 0 < res["fit_ms_per_frame_median"] < res["ms_per_frame_median"]
 
 
 def test_service_replay_to_a_recording_releases_every_key(tmp_path, typed_front):

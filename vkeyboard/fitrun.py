@@ -79,7 +79,7 @@ def fit_sequence(seq, solver: str = "lm", *, max_frames: int | None = None, seed
     K = np.asarray(seq.K, dtype=float)
     n = len(seq) if max_frames is None else min(len(seq), max_frames)
     normal = _palm_normal(seq)
-    residuals, tip_err, tip_lat, ms, iters = [], [], [], [], []
+    residuals, tip_err, tip_lat, ms, track_ms, iters = [], [], [], [], [], []
     lost = 0
     shapes = {h: [] for h in HANDS}
     widths = {h: [] for h in HANDS}
@@ -87,8 +87,11 @@ def fit_sequence(seq, solver: str = "lm", *, max_frames: int | None = None, seed
         depth = seq.depth_m(i)
         t0 = time.perf_counter()
         obs = pre.process(depth, K, background)
+        t1 = time.perf_counter()
         states = tracker.update(obs, background)
-        ms.append(1000.0 * (time.perf_counter() - t0))
+        t2 = time.perf_counter()
+        ms.append(1000.0 * (t2 - t0))
+        track_ms.append(1000.0 * (t2 - t1))
         for k, st in enumerate(states):
             gt = seq.gt_fingertips[i, k] if seq.gt_fingertips is not None else None
             in_view = gt is not None and np.isfinite(gt).all(axis=1).sum() >= _IN_VIEW_MIN_TIPS
@@ -117,6 +120,8 @@ def fit_sequence(seq, solver: str = "lm", *, max_frames: int | None = None, seed
         "solver": solver,
         "residual_mm_mean": _mm(np.mean(residuals)) if residuals else None,
         "ms_per_frame_median": round(float(np.median(ms)), 2) if ms else None,
+        # the fitting alone (both hands, the tracker's update), without the preprocessing
+        "fit_ms_per_frame_median": round(float(np.median(track_ms)), 2) if track_ms else None,
         "iterations_mean": round(float(np.mean(iters)), 2) if iters else None,
         "lost_frames": int(lost),
     }

@@ -56,7 +56,8 @@ def run_fit(args: argparse.Namespace) -> int:
     print(f"  fitting error (eq. 11): {figures['residual_mm_mean']} mm mean")
     if "fingertip_err_mm_mean" in figures:
         print(f"  fingertip error: {figures['fingertip_err_mm_mean']} mm mean, {figures['fingertip_err_mm_p95']} mm p95")
-    print(f"  {figures['ms_per_frame_median']} ms per frame (median), {figures['iterations_mean']} iterations per hand")
+    print(f"  {figures['ms_per_frame_median']} ms per frame (median; {figures['fit_ms_per_frame_median']} ms of it "
+          f"fitting), {figures['iterations_mean']} iterations per hand")
     print(f"  lost frames: {figures['lost_frames']}; hand scale: {figures['hand_scale']}, "
           f"width: {figures.get('hand_width')}")
     return 0
