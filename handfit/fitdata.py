@@ -125,11 +125,17 @@ class HandData:
 
     points: np.ndarray
     normals: np.ndarray
-    tree: cKDTree
     silhouette: Silhouette | None = None
     background: Background | None = None
     boundary: np.ndarray | None = None      # (n,) bool: the point lies on the outline of the data
     image_size: tuple[int, int] | None = None   # (H, W) of the depth image the points came from
+
+    @cached_property
+    def tree(self) -> cKDTree:
+        # (built when first asked for: the LM solver's pairs come from the grid, which needs the
+        # tree only for the rare point far from every measurement; sliding-midpoint splits are
+        # quicker to build and, on a hand's points, to query too)
+        return cKDTree(self.points, balanced_tree=False)
 
     @cached_property
     def grid(self) -> PointGrid:
@@ -166,7 +172,7 @@ class HandData:
             raise ValueError(f"points must be (n, 3) with n >= 10, got {points.shape}")
         if normals is None:
             normals = _normals_by_neighbours(points)
-        return cls(points=points, normals=normals, tree=cKDTree(points))
+        return cls(points=points, normals=normals)
 
     @classmethod
     def from_depth(cls, points: np.ndarray, pixels: np.ndarray, depth: np.ndarray, K: np.ndarray,
@@ -189,9 +195,8 @@ class HandData:
         bad = ~np.isfinite(normals).all(axis=1)
         if np.any(bad):
             normals[bad] = -points[bad] / np.linalg.norm(points[bad], axis=1, keepdims=True)
-        # (sliding-midpoint splits: quicker to build and, on a hand's points, to query too)
-        return cls(points=np.asarray(points, float), normals=normals, tree=cKDTree(points, balanced_tree=False),
-                   silhouette=silhouette, background=background, boundary=boundary, image_size=depth.shape)
+        return cls(points=np.asarray(points, float), normals=normals, silhouette=silhouette, background=background,
+                   boundary=boundary, image_size=depth.shape)
 
 
 def depth_normals(pixels: np.ndarray, depth: np.ndarray, K: np.ndarray, step: int = 2) -> np.ndarray:
@@ -242,7 +247,7 @@ def depth_normals(pixels: np.ndarray, depth: np.ndarray, K: np.ndarray, step: in
     for k, comp in enumerate((nx, ny, nz)):
         n[:, k] = np.where(good, comp / den, np.nan)
     flip = np.einsum("ij,ij->i", n, np.stack(c, axis=1)) > 0
-    n[flip] *= -1
+    np.negative(n, out=n, where=flip[:, None])      # (n[flip] *= -1, without the gather and scatter)
     return n
 
 
