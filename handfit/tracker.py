@@ -30,7 +30,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .fitdata import Background, HandData, Silhouette, visible_vertices
+from .fitdata import Background, HandData, Silhouette, pixels_of, visible_vertices
 from .lm import LMConfig, LMSolver, scaled
 from .mesh import vertex_normals
 from .model import HandModel
@@ -81,7 +81,8 @@ class TrackerConfig:
     init_palm_shifts: tuple[float, ...] = (-0.012, 0.012)
     init_turn_iterations: int = 12
     # Fit the right hand in a worker process while this one fits the left (a second core);
-    # 1 = both hands here. The worker (a plain python process) starts when two hands are first seen.
+    # 1 = both hands here. The worker (a plain python process) starts with the first frame (or
+    # Tracker.start_worker) and takes the right hand over once it is ready, about a second later.
     workers: int = 2 if (os.cpu_count() or 1) >= 2 else 1
 
 
@@ -436,6 +437,7 @@ class Tracker:
         self.tracks = {h: HandTrack(h, models[h], self.cfg, lm_cfg, pmf_cfg, np.random.default_rng([seed, k]))
                        for k, h in enumerate(HANDS)}
         self._remote: _RemoteTrack | None = None
+        self._worker: _WorkerProcess | None = None     # started, not yet given its hand
 
     def reset(self) -> None:
         for t in self.tracks.values():
@@ -448,6 +450,36 @@ class Tracker:
         if self._remote is not None:
             self._remote.close()
             self._remote = None
+        if self._worker is not None:
+            self._worker.close()
+            self._worker = None
+
+    def start_worker(self, image_shape: tuple[int, int] = (480, 640), wait: float = 0.0) -> bool:
+        """Start the right hand's worker process now (TrackerConfig.workers >= 2), rather than
+        with the first frame, and wait up to `wait` seconds for it to be ready. Returns whether
+        it is ready. image_shape: (H, W) of the depth frames (it sizes the shared frame buffer)."""
+        if self.cfg.workers < 2 or self._remote is not None:
+            return self._remote is not None
+        try:
+            if self._worker is None:
+                self._worker = _WorkerProcess(tuple(image_shape))
+            return self._worker.poll_ready(wait)
+        except (OSError, EOFError, ValueError, RuntimeError) as exc:
+            self._drop_worker(exc)
+            return False
+
+    def _hand_over(self, image_shape: tuple[int, int], two_hands: bool) -> "_RemoteTrack | None":
+        """The remote track once the worker is ready and there are two hands (else None: both
+        hands are fitted here this frame); starts the worker if it has not been."""
+        if not self.start_worker(image_shape) or not two_hands:
+            return None
+        try:
+            self._remote = _RemoteTrack(self.tracks["right"], self.cfg, self._lm_cfg, self._pmf_cfg,
+                                        [self._seed, 1], self._worker)
+        except (OSError, ValueError) as exc:
+            return self._drop_worker(exc)
+        self._worker = None
+        return self._remote
 
     def __del__(self) -> None:
         try:
@@ -526,9 +558,8 @@ class Tracker:
         if len(hands) == 2 and all(self.tracks[h].q is not None for h in HANDS):
             hands = self._assign_by_model(hands, (observation.loose_points, observation.loose_pixels))
         hands = {k: v for k, v in hands.items() if len(v[0]) >= self.cfg.min_points}
-        if remote is None and self.cfg.workers >= 2 and len(hands) == 2:
-            remote = self._remote = _RemoteTrack(self.tracks["right"], self.cfg, self._lm_cfg, self._pmf_cfg,
-                                                 [self._seed, 1], observation.depth_filtered.shape)
+        if remote is None and self.cfg.workers >= 2:
+            remote = self._hand_over(observation.depth_filtered.shape, len(hands) == 2)
         if remote is not None:
             # The right hand goes to the worker first, the left is fitted here meanwhile.
             try:
@@ -577,15 +608,21 @@ class Tracker:
     def _drop_worker(self, exc: BaseException) -> None:
         """The worker process failed: say so once and fit both hands here from now on."""
         log.warning("the right-hand worker process failed (%s); fitting both hands in this process", exc)
-        if self._remote is not None:
+        worker = self._remote.worker if self._remote is not None else self._worker
+        if worker is not None:
             try:
-                self._remote.proc.kill()
-                self._remote.proc.wait(timeout=2.0)
+                worker.proc.kill()
+                worker.proc.wait(timeout=2.0)
             except Exception:
                 pass
-            if self._remote.shared is not None:
-                self._remote.shared.close()
-        self._remote = None
+            try:
+                worker.conn.close()
+            except OSError:
+                pass
+            if worker.shared is not None:
+                worker.shared.close()
+                worker.shared = None
+        self._remote = self._worker = None
         self.cfg = replace(self.cfg, workers=1)
         return None
 
@@ -595,11 +632,40 @@ def _worker_main(fd: int, shared_fd: int = -1, shared_bytes: int = 0, sil_start:
     work; shared_fd: the frame buffer's memory file (-1: none, every frame comes by the socket);
     sil_start: where in it the worker writes its silhouette."""
     conn = Connection(fd)
-    label, side, shape, cfg, lm_cfg, pmf_cfg, seed, state = conn.recv()
+    _warm_up()
+    try:
+        conn.send(("ready",))
+        msg = conn.recv()
+    except (EOFError, OSError):
+        return
+    if msg[0] == "stop":                    # closed before it was given a hand
+        return
+    label, side, shape, cfg, lm_cfg, pmf_cfg, seed, state = msg
     shared = _SharedFrame(shared_bytes, fd=shared_fd) if shared_fd >= 0 else None
     if shared is not None:
         shared.sil_start = sil_start
     _track_worker(conn, label, side, shape, cfg, lm_cfg, pmf_cfg, seed, state, shared)
+
+
+def _warm_up() -> None:
+    """Run the fitter once on a made-up hand, so that its compiled loops are loaded (from numba's
+    cache) before the first real frame: a worker is ready when it can fit at full speed."""
+    model = HandModel.load("right")
+    K = np.array([[600.0, 0.0, 320.0], [0.0, 600.0, 240.0], [0.0, 0.0, 1.0]])
+    # the flat hand 40 cm in front of the camera, its palm towards it
+    q = model.with_palm_transform(model.rest_pose(), np.array(
+        [[1.0, 0, 0, 0], [0, -1.0, 0, 0.05], [0, 0, -1.0, 0.4], [0, 0, 0, 1.0]]))
+    V = model.vertices(q)
+    seen = visible_vertices(V, vertex_normals(V, model.faces), K)
+    data = HandData.from_points(V[seen])
+    uv = np.rint(pixels_of(data.points, K)).astype(int)
+    mask = np.zeros((480, 640), bool)
+    mask[np.clip(uv[:, 1], 0, 479), np.clip(uv[:, 0], 0, 639)] = True
+    data.silhouette = Silhouette.from_mask(mask)
+    data.background = Background(np.full((480, 640), 0.6, np.float32), 0.007)
+    q0 = q.copy()
+    q0[:3] += 0.003
+    LMSolver(model).solve(data, q0, K, np.random.default_rng(0), q_prev=q, estimate_scale=True, iterations=2)
 
 
 class _SharedFrame:
@@ -676,6 +742,7 @@ def _track_worker(conn, label: str, side: str, shape: dict, cfg: TrackerConfig, 
 
     track = HandTrack(label, HandModel.load(side, HandShape(**shape)), cfg, lm_cfg, pmf_cfg,
                       np.random.default_rng(seed))
+    track.rng.bit_generator.state = state.pop("rng_state")
     for k, v in state.items():            # continue where the in-process track left off
         setattr(track, k, v)
     bg_key, bg = None, None
@@ -755,36 +822,22 @@ class _RemoteTrack:
     split touching hands by the fitted skins.
     """
 
-    def __init__(self, local: HandTrack, cfg: TrackerConfig, lm_cfg, pmf_cfg, seed,
-                 image_shape: tuple[int, int] = (480, 640)):
-        # A plain `python -c` child that imports handfit only: multiprocessing's spawn would
-        # re-import the caller's main module (running a user's script a second time), and fork
-        # is unsafe in the daemon, which has threads.
+    def __init__(self, local: HandTrack, cfg: TrackerConfig, lm_cfg, pmf_cfg, seed, worker: "_WorkerProcess"):
+        """Hand the track over to a started worker (`_WorkerProcess`): its set-up and the state
+        the in-process track has reached."""
         self.local = local
-        parent, child = socket.socketpair()
-        # The frame buffer holds a depth image and a hand's points and pixels (at most one per
-        # pixel); its pages are only allocated as they are written.
-        # Behind them, the worker's silhouette of the frame (three float32 images at most).
-        h, w = image_shape
-        sil_start = h * w * (4 + 24 + 16) + 4 * _SharedFrame.ALIGN
-        self.shared = _SharedFrame.create(sil_start + h * w * 12 + 4 * _SharedFrame.ALIGN)
-        if self.shared is not None:
-            self.shared.sil_start = sil_start
+        self.worker = worker
+        self.proc, self.conn, self.shared = worker.proc, worker.conn, worker.shared
         self._hand_start = None           # after submit_frame: where the hand's arrays go
-        code = ("import sys; from handfit.tracker import _worker_main; "
-                "_worker_main(*(int(a) for a in sys.argv[1:]))")
-        env = dict(os.environ, OPENBLAS_NUM_THREADS=os.environ.get("OPENBLAS_NUM_THREADS", "1"))
-        args, fds = [str(child.fileno())], [child.fileno()]
-        if self.shared is not None:
-            args += [str(self.shared.fd), str(self.shared.nbytes), str(self.shared.sil_start)]
-            fds.append(self.shared.fd)
-        self.proc = subprocess.Popen([sys.executable, "-c", code, *args], env=env,
-                                     stdin=subprocess.DEVNULL, pass_fds=fds)
-        child.close()
-        self.conn = Connection(parent.detach())
+        # Where the in-process track has got to, its random generator included: the worker goes
+        # on exactly as this process would have.
         state = {k: getattr(local, k)
-                 for k in ("q", "q_prev", "scale", "width", "scale_frozen", "frames", "low", "_retry_turn")}
-        self.conn.send((local.label, local.model.side, local.model.shape.as_dict(), cfg, lm_cfg, pmf_cfg, seed, state))
+                 for k in ("q", "q_prev", "scale", "width", "scale_frozen", "frames", "low", "_retry_turn",
+                           "_observed")}
+        state["rng_state"] = local.rng.bit_generator.state
+        # (the base model's shape: the width fitted so far is in the state)
+        self.conn.send((local.label, local.model.side, local.base_model.shape.as_dict(), cfg, lm_cfg, pmf_cfg,
+                        seed, state))
         self._bg_sent = None
 
     def submit(self, hand, depth, K, background, threshold) -> None:
@@ -850,6 +903,57 @@ class _RemoteTrack:
         self.local.reset()
 
     def close(self) -> None:
+        self.worker.close()
+        self.shared = None
+
+
+class _WorkerProcess:
+    """The process the right hand is fitted in, started before it is needed.
+
+    A plain `python -c` child that imports handfit only: multiprocessing's spawn would re-import
+    the caller's main module (running a user's script a second time), and fork is unsafe in the
+    daemon, which has threads. Starting one takes about a second (the imports, the model, the
+    compiled loops loaded from numba's cache): it starts with the tracker's first frame and says
+    when it is ready (`poll_ready`); until then both hands are fitted here, so a second hand that
+    appears does not stall the frame it appears in. Then a `_RemoteTrack` gives it its hand.
+    """
+
+    def __init__(self, image_shape: tuple[int, int] = (480, 640)):
+        parent, child = socket.socketpair()
+        # The frame buffer holds a depth image and a hand's points and pixels (at most one per
+        # pixel); its pages are only allocated as they are written.
+        # Behind them, the worker's silhouette of the frame (three float32 images at most).
+        h, w = image_shape
+        sil_start = h * w * (4 + 24 + 16) + 4 * _SharedFrame.ALIGN
+        self.shared = _SharedFrame.create(sil_start + h * w * 12 + 4 * _SharedFrame.ALIGN)
+        if self.shared is not None:
+            self.shared.sil_start = sil_start
+        code = ("import sys; from handfit.tracker import _worker_main; "
+                "_worker_main(*(int(a) for a in sys.argv[1:]))")
+        env = dict(os.environ, OPENBLAS_NUM_THREADS=os.environ.get("OPENBLAS_NUM_THREADS", "1"))
+        args, fds = [str(child.fileno())], [child.fileno()]
+        if self.shared is not None:
+            args += [str(self.shared.fd), str(self.shared.nbytes), str(self.shared.sil_start)]
+            fds.append(self.shared.fd)
+        try:
+            self.proc = subprocess.Popen([sys.executable, "-c", code, *args], env=env,
+                                         stdin=subprocess.DEVNULL, pass_fds=fds)
+        finally:
+            child.close()
+        self.conn = Connection(parent.detach())
+        self.ready = False
+
+    def poll_ready(self, timeout: float = 0.0) -> bool:
+        """Whether the worker has said it is ready, waiting up to timeout seconds for it.
+        Raises EOFError / OSError when it died before."""
+        if not self.ready and self.conn.poll(timeout):
+            msg = self.conn.recv()
+            if msg != ("ready",):
+                raise RuntimeError(f"hand worker failed while starting: {msg!r}")
+            self.ready = True
+        return self.ready
+
+    def close(self) -> None:
         try:
             self.conn.send(("stop", None))
         except (OSError, ValueError):
@@ -858,6 +962,7 @@ class _RemoteTrack:
             self.proc.wait(timeout=2.0)
         except subprocess.TimeoutExpired:
             self.proc.kill()
+        self.conn.close()
         if self.shared is not None:
             self.shared.close()
             self.shared = None

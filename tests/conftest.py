@@ -51,6 +51,8 @@ def fingertips_fitted_here_and_in_a_worker(n_frames: int, check=None) -> dict:
     for workers in (1, 2):
         pre = Preprocessor()
         tracker = Tracker(TrackerConfig(workers=workers))
+        # (the worker ready before the first frame: it fits the right hand from frame 0 on)
+        assert workers == 1 or tracker.start_worker(frames[0].shape, wait=60.0)
         try:
             for depth in frames:
                 states = tracker.update(pre.process(depth, typist.K, bg), bg)

@@ -210,6 +210,7 @@ def test_a_failed_worker_process_falls_back_to_fitting_here(caplog):
     bg = typist.background_raw.astype(np.float32) * np.float32(typist.settings.depth_unit_m)
     pre = Preprocessor()
     tracker = Tracker(TrackerConfig(workers=2))
+    assert tracker.start_worker(wait=60.0)
     tracker.update(pre.process(typist.depth_m(0), typist.K, bg), bg)
     assert tracker._remote is not None
     tracker._remote.proc.kill()                    # the worker dies (an OOM kill, a crash)

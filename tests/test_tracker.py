@@ -173,6 +173,7 @@ def test_the_worker_builds_the_same_silhouette_as_this_process():
     pre = Preprocessor()
     tracker = Tracker(TrackerConfig(workers=2))
     try:
+        assert tracker.start_worker(wait=60.0)
         tracker.update(pre.process(typist.depth_m(0), typist.K, bg), bg)
         remote = tracker._remote
         assert remote is not None
@@ -224,3 +225,59 @@ def test_the_worker_reports_its_hands_shape_back_to_this_process():
         assert local.model.shape.width == states[1].width
 
     fingertips_fitted_here_and_in_a_worker(4, check)
+
+
+def _two_hand_frames(n):
+    from handfit.preprocess import Preprocessor
+    from vkeyboard.simulate import VirtualTypist
+
+    typist = VirtualTypist(text="fj", seed=1, camera="front")
+    bg = typist.background_raw.astype(np.float32) * np.float32(typist.settings.depth_unit_m)
+    pre = Preprocessor()
+    return [(pre.process(typist.depth_m(k), typist.K, bg), bg) for k in range(n)]
+
+
+def test_a_second_hand_does_not_wait_for_the_worker_to_start():
+    """The worker takes about a second to start: until it is ready both hands are fitted here,
+    then it takes the right hand over, in step with what was fitted here."""
+    frames = _two_hand_frames(3)
+    tracker = Tracker(TrackerConfig(workers=2))
+    here = Tracker(TrackerConfig(workers=1))
+    try:
+        states = tracker.update(*frames[0])
+        assert all(s.present for s in states)
+        assert tracker._remote is None and tracker._worker is not None     # started, not ready yet
+        assert tracker.start_worker(wait=60.0)
+        for obs, bg in frames[1:]:
+            states = tracker.update(obs, bg)
+        assert tracker._remote is not None
+        for obs, bg in frames:
+            ref = here.update(obs, bg)
+        np.testing.assert_allclose([s.fingertips for s in states], [s.fingertips for s in ref], atol=1e-9)
+    finally:
+        tracker.close()
+        here.close()
+
+
+def test_a_worker_that_dies_while_starting_leaves_both_hands_here(caplog):
+    frames = _two_hand_frames(2)
+    tracker = Tracker(TrackerConfig(workers=2))
+    try:
+        tracker.start_worker()
+        tracker._worker.proc.kill()                   # killed before it said it was ready
+        tracker._worker.proc.wait()
+        for obs, bg in frames:
+            states = tracker.update(obs, bg)
+        assert all(s.present for s in states)
+        assert tracker._remote is None and tracker._worker is None and tracker.cfg.workers == 1
+        assert "worker process failed" in caplog.text
+    finally:
+        tracker.close()
+
+
+def test_closing_the_tracker_stops_a_worker_that_never_got_a_hand():
+    tracker = Tracker(TrackerConfig(workers=2))
+    assert tracker.start_worker(wait=60.0)
+    proc = tracker._worker.proc
+    tracker.close()
+    assert proc.returncode == 0 and tracker._worker is None

@@ -84,6 +84,10 @@ def score(events: list[KeyEvent], ms_of_event: list[float], gt_events: list[dict
     return out
 
 
+# How long evaluation waits for the second hand's worker process to start before the first frame
+_WORKER_START_S = 30.0
+
+
 def evaluate_sequence(seq, layout, *, from_gt: bool = False, tracker_cfg=None, press_cfg=None,
                       placement: str = "gt", max_frames: int | None = None,
                       progress: Callable[[int, int], None] | None = None,
@@ -126,6 +130,9 @@ def evaluate_sequence(seq, layout, *, from_gt: bool = False, tracker_cfg=None, p
     else:
         pipe = Pipeline(layout, seq.K, background=seq.background_m(), keyplane=keyplane,
                         tracker_cfg=tracker_cfg, press_cfg=press_cfg)
+        # The second hand's worker process started and ready first (about a second): the frames'
+        # times are then the running pipeline's, not its start-up's.
+        pipe.tracker.start_worker(seq.image_shape, wait=_WORKER_START_S)
 
         K = np.asarray(seq.K, dtype=float)
 

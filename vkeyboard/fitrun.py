@@ -75,6 +75,9 @@ def fit_sequence(seq, solver: str = "lm", *, max_frames: int | None = None, seed
         pre_cfg = PreprocessConfig(left_is_image_left=left_hand_on_image_left(kp, np.asarray(seq.K, float)))
     pre = Preprocessor(pre_cfg)
     tracker = Tracker(cfg, seed=seed)
+    # (the second hand's worker process started and ready first: the frames' times are then the
+    # running tracker's, not its start-up's)
+    tracker.start_worker(seq.image_shape, wait=30.0)
     background = seq.background_m()
     K = np.asarray(seq.K, dtype=float)
     n = len(seq) if max_frames is None else min(len(seq), max_frames)
@@ -115,6 +118,7 @@ def fit_sequence(seq, solver: str = "lm", *, max_frames: int | None = None, seed
                     tip_lat.extend(np.linalg.norm(lat, axis=1))
         if progress:
             progress(i + 1, n)
+    tracker.close()
     out = {
         "frames": n,
         "solver": solver,

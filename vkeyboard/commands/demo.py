@@ -45,6 +45,9 @@ def run(args: argparse.Namespace) -> int:
     keyplane = KeyPlane.from_ground_truth(gt.plane, gt.layout2cam, layout)
     pipe = Pipeline(layout, source.K, background=source.background_m, keyplane=keyplane,
                     tracker_cfg=TrackerConfig(solver=args.solver), seed=args.seed)
+    # (the second hand's worker process started first, so the summary's fps is the running
+    # pipeline's, not its start-up's)
+    pipe.tracker.start_worker(source.background_m.shape, wait=30.0)
     print(f"virtual typist: {args.text!r} at {args.wpm:g} wpm, {args.camera} camera, "
           f"{len(source)} frames at {source.fps:g} fps", file=sys.stderr)
     print("typed: ", end="", flush=True)
