@@ -938,6 +938,11 @@ class _WorkerProcess:
         try:
             self.proc = subprocess.Popen([sys.executable, "-c", code, *args], env=env,
                                          stdin=subprocess.DEVNULL, pass_fds=fds)
+        except OSError:
+            parent.close()
+            if self.shared is not None:
+                self.shared.close()
+            raise
         finally:
             child.close()
         self.conn = Connection(parent.detach())

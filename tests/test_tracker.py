@@ -281,3 +281,21 @@ def test_closing_the_tracker_stops_a_worker_that_never_got_a_hand():
     proc = tracker._worker.proc
     tracker.close()
     assert proc.returncode == 0 and tracker._worker is None
+
+
+def test_a_worker_that_cannot_be_started_leaves_both_hands_here(monkeypatch, caplog):
+    """No python to run (a broken install, a process limit): one warning, both hands fitted here."""
+    from handfit import tracker as tracker_module
+
+    def refuse(*args, **kwargs):
+        raise OSError(11, "Resource temporarily unavailable")
+
+    monkeypatch.setattr(tracker_module.subprocess, "Popen", refuse)
+    tracker = Tracker(TrackerConfig(workers=2))
+    try:
+        states = tracker.update(*_two_hand_frames(1)[0])
+        assert all(s.present for s in states)
+        assert tracker._worker is None and tracker.cfg.workers == 1
+        assert "worker process failed" in caplog.text
+    finally:
+        tracker.close()
