@@ -29,8 +29,8 @@ class PointGrid:
     """points: (n, 3) float64, any frame (metres); cell_m: the cells' edge.
 
     A good cell holds a handful of points and a query's neighbour lies within a ring or two
-    (`MEASUREMENT_CELL_M`, `VERTEX_CELL_M`). The grid is capped at `max_cells` cells per axis (larger cells for spread-out points),
-    which bounds its memory and a far query's search.
+    (`MEASUREMENT_CELL_M`, `VERTEX_CELL_M`). The grid is capped at `max_cells` cells per axis
+    (larger cells for spread-out points), which bounds its memory and a far query's search.
     """
 
     max_cells = 64

@@ -86,6 +86,11 @@ class TrackerConfig:
     workers: int = 2 if (os.cpu_count() or 1) >= 2 else 1
 
 
+# How long the commands that measure the pipeline's speed (vkeyboard eval, fit, demo) wait for the
+# worker to be ready before their first frame (it takes about a second).
+WORKER_START_WAIT_S = 30.0
+
+
 @dataclass
 class HandState:
     """One hand slot after a frame.
@@ -610,18 +615,7 @@ class Tracker:
         log.warning("the right-hand worker process failed (%s); fitting both hands in this process", exc)
         worker = self._remote.worker if self._remote is not None else self._worker
         if worker is not None:
-            try:
-                worker.proc.kill()
-                worker.proc.wait(timeout=2.0)
-            except Exception:
-                pass
-            try:
-                worker.conn.close()
-            except OSError:
-                pass
-            if worker.shared is not None:
-                worker.shared.close()
-                worker.shared = None
+            worker.kill()
         self._remote = self._worker = None
         self.cfg = replace(self.cfg, workers=1)
         return None
@@ -959,15 +953,34 @@ class _WorkerProcess:
         return self.ready
 
     def close(self) -> None:
+        """Ask the worker to stop (killed if it has not within 2 s), and let go of its socket and
+        frame buffer."""
         try:
             self.conn.send(("stop", None))
         except (OSError, ValueError):
             pass
+        self._end(graceful=True)
+
+    def kill(self) -> None:
+        """The worker failed: kill it, and let go of its socket and frame buffer."""
+        self._end(graceful=False)
+
+    def _end(self, graceful: bool) -> None:
         try:
-            self.proc.wait(timeout=2.0)
+            if graceful:
+                self.proc.wait(timeout=2.0)
         except subprocess.TimeoutExpired:
+            pass
+        if self.proc.poll() is None:
             self.proc.kill()
-        self.conn.close()
+            try:
+                self.proc.wait(timeout=2.0)
+            except subprocess.TimeoutExpired:
+                pass
+        try:
+            self.conn.close()
+        except OSError:
+            pass
         if self.shared is not None:
             self.shared.close()
             self.shared = None

@@ -84,10 +84,6 @@ def score(events: list[KeyEvent], ms_of_event: list[float], gt_events: list[dict
     return out
 
 
-# How long evaluation waits for the second hand's worker process to start before the first frame
-_WORKER_START_S = 30.0
-
-
 def evaluate_sequence(seq, layout, *, from_gt: bool = False, tracker_cfg=None, press_cfg=None,
                       placement: str = "gt", max_frames: int | None = None,
                       progress: Callable[[int, int], None] | None = None,
@@ -99,6 +95,8 @@ def evaluate_sequence(seq, layout, *, from_gt: bool = False, tracker_cfg=None, p
         file has gt_plane and gt_layout2cam); "auto" lets the pipeline place it from the
         background and the resting hands, as it does without a calibration.
     """
+    from handfit.tracker import WORKER_START_WAIT_S
+
     from .pipeline import Pipeline
     from .plane import KeyPlane
     from .press import PressDetector
@@ -132,7 +130,7 @@ def evaluate_sequence(seq, layout, *, from_gt: bool = False, tracker_cfg=None, p
                         tracker_cfg=tracker_cfg, press_cfg=press_cfg)
         # The second hand's worker process started and ready first (about a second): the frames'
         # times are then the running pipeline's, not its start-up's.
-        pipe.tracker.start_worker(seq.image_shape, wait=_WORKER_START_S)
+        pipe.tracker.start_worker(seq.image_shape, wait=WORKER_START_WAIT_S)
 
         K = np.asarray(seq.K, dtype=float)
 

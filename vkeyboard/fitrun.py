@@ -13,7 +13,7 @@ from typing import Callable
 import numpy as np
 
 from handfit.preprocess import PreprocessConfig, Preprocessor
-from handfit.tracker import HANDS, Tracker, TrackerConfig
+from handfit.tracker import HANDS, WORKER_START_WAIT_S, Tracker, TrackerConfig
 
 # A ground-truth hand counts as "in view" in a frame when at least this many of its fingertips
 # are known and the preprocessing found that many measurements of a hand (the lost-frame figure
@@ -77,7 +77,7 @@ def fit_sequence(seq, solver: str = "lm", *, max_frames: int | None = None, seed
     tracker = Tracker(cfg, seed=seed)
     # (the second hand's worker process started and ready first: the frames' times are then the
     # running tracker's, not its start-up's)
-    tracker.start_worker(seq.image_shape, wait=30.0)
+    tracker.start_worker(seq.image_shape, wait=WORKER_START_WAIT_S)
     background = seq.background_m()
     K = np.asarray(seq.K, dtype=float)
     n = len(seq) if max_frames is None else min(len(seq), max_frames)

@@ -28,7 +28,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from handfit.tracker import TrackerConfig
+    from handfit.tracker import WORKER_START_WAIT_S, TrackerConfig
 
     from ..evaluation import score
     from ..layout import Layout
@@ -47,7 +47,7 @@ def run(args: argparse.Namespace) -> int:
                     tracker_cfg=TrackerConfig(solver=args.solver), seed=args.seed)
     # (the second hand's worker process started first, so the summary's fps is the running
     # pipeline's, not its start-up's)
-    pipe.tracker.start_worker(source.background_m.shape, wait=30.0)
+    pipe.tracker.start_worker(source.background_m.shape, wait=WORKER_START_WAIT_S)
     print(f"virtual typist: {args.text!r} at {args.wpm:g} wpm, {args.camera} camera, "
           f"{len(source)} frames at {source.fps:g} fps", file=sys.stderr)
     print("typed: ", end="", flush=True)
