@@ -52,6 +52,11 @@ class TrackerConfig:
 
     solver: str = "lm"                 # "lm" (ours) or "pmf" (the paper's)
     lm_iterations: int = 4
+    # A frame after one in which a fingertip moved this far (a strike or a lift: 0.12 m/s at
+    # 30 fps) is fitted with lm_iterations_moving steps: the fit converges on a moving finger
+    # over several frames' steps, and a strike's touch-down would be read frames late.
+    moving_tip_m: float = 0.004
+    lm_iterations_moving: int = 8
     init_iterations: int = 8           # per hypothesis (the first 3 rigid)
     init_refine_iterations: int = 30
     scale_frames: int = 30             # estimate the scale over the first second at 30 fps
@@ -186,7 +191,12 @@ class HandTrack:
                 # Constant-velocity prediction: a striking finger covers 2 cm in a frame or two,
                 # more than a few damped steps can follow from a standing start.
                 q0 = self.model.clamp(q0 + self._predict_gains() * (self.q - self.q_prev))
-            q, it = self._fit(data, q0, K, self.q)
+            n_it = None
+            if self.q_prev is not None and self.cfg.lm_iterations_moving > self.cfg.lm_iterations:
+                tips = self.model.fingertips(self.q) - self.model.fingertips(self.q_prev)
+                if float(np.max(np.einsum("ij,ij->i", tips, tips))) > (self.cfg.moving_tip_m / self.scale) ** 2:
+                    n_it = self.cfg.lm_iterations_moving
+            q, it = self._fit(data, q0, K, self.q, iterations=n_it)
             if self.cfg.solver == "lm" and self.cfg.retry_every > 0 and self.frames % self.cfg.retry_every == 0:
                 q = self.retry_finger(data, q, K)
         cover = getattr(self, "_coverage", None)

@@ -1,6 +1,8 @@
 """The tracker's hand bookkeeping: whose measurements are whose."""
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 from conftest import fingertips_fitted_here_and_in_a_worker
 
@@ -299,3 +301,31 @@ def test_a_worker_that_cannot_be_started_leaves_both_hands_here(monkeypatch, cap
         assert "worker process failed" in caplog.text
     finally:
         tracker.close()
+
+
+def test_a_frame_after_a_fingertip_moved_fast_gets_more_steps():
+    """A strike: the fitted index fingertip moved more than moving_tip_m in the last frame and is
+    still behind the hand. The next frame takes lm_iterations_moving steps (on the typist's
+    sequences the usual ones leave a struck fingertip millimetres above the desk for a frame or
+    two; bench/typing.py measures what it buys); a hand that held still takes the usual steps."""
+    def frame_after(q_prev, q, truth, cfg):
+        track = Tracker(cfg, seed=0).tracks["right"]
+        data, K = _rendered(track.model, truth)
+        track.q_prev, track.q, track.frames, track.scale_frozen = q_prev, q, 40, True
+        track._observed = np.ones(5)
+        st = track.update(data, K)
+        return st, np.linalg.norm(st.fingertips[1] - track.model.fingertips(truth)[1])
+
+    m = Tracker(TrackerConfig(workers=1)).tracks["right"].model
+    pip = m.dof_names.index("index_pip_flex")
+    truth, lagging, before = (placed(m, 0.0) for _ in range(3))
+    truth[pip], lagging[pip], before[pip] = 0.1, 0.45, 0.75     # extended onto the key; the fit behind
+    moved = np.linalg.norm(m.fingertips(lagging)[1] - m.fingertips(before)[1])
+    assert moved > TrackerConfig().moving_tip_m
+    cfg = TrackerConfig(workers=1, retry_every=0, predict_gain=0.0)
+    st, err = frame_after(before, lagging, truth, cfg)
+    st4, err4 = frame_after(before, lagging, truth, replace(cfg, lm_iterations_moving=cfg.lm_iterations))
+    assert st.iterations == cfg.lm_iterations_moving and st4.iterations == cfg.lm_iterations
+    assert err < 0.002 and err4 < 0.002
+    still, _ = frame_after(lagging, lagging, truth, cfg)
+    assert still.iterations == cfg.lm_iterations
