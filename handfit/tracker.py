@@ -28,7 +28,6 @@ from multiprocessing.connection import Connection
 from dataclasses import dataclass, field, replace
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from .fitdata import Background, HandData, Silhouette, pixels_of, visible_vertices
 from .lm import LMConfig, LMSolver, scaled
@@ -532,9 +531,9 @@ class Tracker:
         to_right[inside[0] & ~inside[1]] = False
         both = np.flatnonzero(inside[0] & inside[1])
         if len(both):
-            # One tree of both skins: whose vertex is nearest decides (an exact tie between the
-            # two skins, which floating point hardly ever produces, may go either way).
-            _, nearest = cKDTree(np.concatenate(skins)).query(P.take(both, axis=0))
+            # One grid of both skins: whose vertex is nearest decides (an exact tie between the
+            # two skins, which floating point hardly ever produces, goes to the left).
+            _, nearest = PointGrid(np.concatenate(skins), cell_m=VERTEX_CELL_M).query(P.take(both, axis=0))
             to_right[both] = nearest >= len(skins[0])
         keep = np.ones(len(P), bool)
         keep[n_left + n_right:] = inside[0][n_left + n_right:] | inside[1][n_left + n_right:]
