@@ -34,17 +34,17 @@ One small state machine per finger (hand 0 = left, 1 = right; fingers 0..4 = thu
 - One strike per hand at a time: a neighbour dragged down with a striking finger reaches the
   desk in the same frame or the next; of one hand's strikes within `sympathy_window_s` only the
   first presses (of one frame's, the seen, then the fastest).
-- Whole-hand rest: when `rest_fingers` or more fingers of one hand are on the desk at once, the
-  hand is resting (the home position). Its fingers press nothing, fingers already on the desk are
-  BLOCKED, and keys it holds are released at that moment, except modifiers (a shift held while
-  the other fingers settle is deliberate; a letter held under a resting hand would only
-  auto-repeat). A hand lowered onto the desk lands one fingertip a frame or two before the others:
-  so a touch-down made while `rest_fingers` seen fingers of the hand (itself included) are below
-  `rest_near_height_m` is PENDING (a hidden fingertip's height is the model's guess, a few
-  millimetres low from overhead: it says nothing about the hand coming down). It becomes a
-  press as soon as the others are no longer near, or after `rest_window_s`, and nothing if the
-  hand comes to rest first: a finger that was already down when the hand came to rest produces
-  nothing. Only such touch-downs wait.
+- Whole-hand rest: when `rest_fingers` or more fingers of one hand are on the desk (below
+  `rest_height_m`) at once, the hand is resting (the home position). Its fingers press nothing,
+  fingers already on the desk are BLOCKED, and keys it holds are released at that moment, except
+  modifiers (a shift held while the other fingers settle is deliberate; a letter held under a
+  resting hand would only auto-repeat). A hand lowered onto the desk lands one fingertip a frame
+  or two before the others: so a touch-down made while `rest_fingers` seen fingers of the hand
+  (itself included) are below `rest_near_height_m` is PENDING (a hidden fingertip's height is the
+  model's guess, a few millimetres low from overhead: it says nothing about the hand coming
+  down). It becomes a press as soon as the others are no longer near, or after `rest_window_s`,
+  and nothing if the hand comes to rest first: a finger that was already down when the hand came
+  to rest produces nothing. Only such touch-downs wait.
 - A key stays down while its finger stays down, so modifiers can be held and the system's
   auto-repeat works. `min_dwell_s` is the least time a key stays down: a lift sooner holds the
   key-up back to the first frame after it.
@@ -134,6 +134,13 @@ class PressConfig:
         it are released.
     rest_fingers: this many fingers of one hand on the desk at once are the hand resting (4: typing
         puts at most a striking finger, a held shift and a rollover neighbour down at once).
+    rest_height_m: "on the desk" for the rest count: below this height (relative to each finger's
+        contact floor). Lower than down_height_m: a typist hovering low (8 mm) is tracked a few
+        millimetres lower still, and four such fingers under down_height_m made a typing hand
+        "rest" and swallow its strikes, while a resting fingertip reads 0-3 mm. 4 mm, measured on
+        the typist's 60 wpm sentences (3 tuned on, 3 not, both cameras): the front camera's CER
+        0.036 -> 0.017 on the first, the overhead's 0.30 -> 0.26 and 0.205 -> 0.19; no more
+        false presses on three 60 s idle sequences.
     rest_near_height_m: a touch-down while at least rest_fingers seen fingers of the hand (itself
         included) are below this height may be the hand coming down to rest: it waits. It must
         stay below the hover height of typing fingers, or every press waits (8 mm, under the
@@ -190,6 +197,7 @@ class PressConfig:
     min_confidence: float = 0.5
     rest_fingers: int = 4
     rest_near_height_m: float = 0.008
+    rest_height_m: float = 0.004
     rest_window_s: float = 0.1
     max_height_jump_m: float = 0.03
     sympathy_window_s: float = 0.04
@@ -235,6 +243,9 @@ class PressConfig:
         if self.up_height_m <= self.down_height_m:
             raise ValueError(f"up_height_m ({self.up_height_m}) must exceed down_height_m ({self.down_height_m}): "
                              "the gap between them is the hysteresis")
+        if self.rest_height_m > self.rest_near_height_m:
+            raise ValueError(f"rest_height_m ({self.rest_height_m}) must not exceed "
+                             f"rest_near_height_m ({self.rest_near_height_m})")
         if self.rest_near_height_m < self.down_height_m:
             raise ValueError(f"rest_near_height_m ({self.rest_near_height_m}) must not be below "
                              f"down_height_m ({self.down_height_m})")
@@ -410,7 +421,8 @@ class PressDetector:
 
             # 4. Whole-hand rest: pending touch-downs were the hand coming down, not presses; at
             #    the onset let go of held keys other than modifiers.
-            resting = sum(contact) >= cfg.rest_fingers
+            resting = sum(kinds[f] == _TRACKED and heights[hand, f] < cfg.rest_height_m
+                          for f in range(N_FINGERS)) >= cfg.rest_fingers
             near = sum(kinds[f] == _TRACKED and seen[hand, f] and heights[hand, f] < cfg.rest_near_height_m
                        for f in range(N_FINGERS))
             if resting:
