@@ -51,8 +51,8 @@ class TrackerConfig:
 
     solver: str = "lm"                 # "lm" (ours) or "pmf" (the paper's)
     lm_iterations: int = 4
-    # A frame after one in which a seen fingertip moved this far (a strike or a lift: 0.12 m/s
-    # at 30 fps) is fitted with lm_iterations_moving steps: the fit converges on a moving finger
+    # A frame after one in which a fingertip moved this far (a strike or a lift: 0.12 m/s at
+    # 30 fps) is fitted with lm_iterations_moving steps: the fit converges on a moving finger
     # over several frames' steps, and a strike's touch-down would be read frames late.
     moving_tip_m: float = 0.004
     lm_iterations_moving: int = 8
@@ -193,10 +193,7 @@ class HandTrack:
             n_it = None
             if self.q_prev is not None and self.cfg.lm_iterations_moving > self.cfg.lm_iterations:
                 tips = self.model.fingertips(self.q) - self.model.fingertips(self.q_prev)
-                # (seen fingertips only: a hidden one's motion is the fit's guess, see
-                # predict_gain_unseen, and from overhead it would trigger every other frame)
-                moved = np.einsum("ij,ij->i", tips, tips)[self._observed >= self.cfg.seen_min]
-                if len(moved) and float(np.max(moved)) > (self.cfg.moving_tip_m / self.scale) ** 2:
+                if float(np.max(np.einsum("ij,ij->i", tips, tips))) > (self.cfg.moving_tip_m / self.scale) ** 2:
                     n_it = self.cfg.lm_iterations_moving
             q, it = self._fit(data, q0, K, self.q, iterations=n_it)
             if self.cfg.solver == "lm" and self.cfg.retry_every > 0 and self.frames % self.cfg.retry_every == 0:
