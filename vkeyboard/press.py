@@ -139,8 +139,8 @@ class PressConfig:
         millimetres lower still, and four such fingers under down_height_m made a typing hand
         "rest" and swallow its strikes, while a resting fingertip reads 0-3 mm. 4 mm, measured on
         the typist's 60 wpm sentences (3 tuned on, 3 not, both cameras): the front camera's CER
-        0.036 -> 0.017 on the first, the overhead's 0.30 -> 0.26 and 0.205 -> 0.19; no more
-        false presses on three 60 s idle sequences.
+        0.036 -> 0.017 on the first, the overhead's 0.30 -> 0.26 and 0.205 -> 0.19; on three
+        60 s idle sequences no more false presses than with down_height_m.
     rest_near_height_m: a touch-down while at least rest_fingers seen fingers of the hand (itself
         included) are below this height may be the hand coming down to rest: it waits. It must
         stay below the hover height of typing fingers, or every press waits (8 mm, under the
