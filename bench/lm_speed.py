@@ -5,10 +5,11 @@ quick brown fox", seed 10, 60 wpm) and tracked by `handfit.tracker.Tracker` (one
 seed 0), exactly as the tracker runs. Every `LMSolver.solve` call of the tracking frames (not the
 frames a hand is initialised in) is recorded with its random generator's state, then replayed
 `--repeat` times; a hand's frame costs the sum of its calls (the fit: 4 iterations, 8 after a
-frame in which a fingertip moved fast; plus the finger retry on the frames that have one). Printed per camera: the median over hand-frames of
-the per-hand-frame median over repeats, in wall-clock and in CPU milliseconds (the CPU figure is
-steadier on a busy machine), and the tracker's own median per-hand time (`HandState.ms`: the
-solves plus what the tracker does around them, e.g. the retry's chamfer scores).
+frame in which a fingertip moved fast; plus the finger retry on the frames that have one). Printed
+per camera: the median over hand-frames of the per-hand-frame median over repeats, in wall-clock
+and in CPU milliseconds (the CPU figure is steadier on a busy machine), and the tracker's own
+median per-hand time (`HandState.ms`: the solves plus what the tracker does around them, e.g. the
+retry's chamfer scores).
 
     python bench/lm_speed.py [--frames 60] [--repeat 5]
 
