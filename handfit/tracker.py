@@ -830,7 +830,6 @@ class _RemoteTrack:
         the in-process track has reached."""
         self.local = local
         self.worker = worker
-        self.proc, self.conn, self.shared = worker.proc, worker.conn, worker.shared
         self._hand_start = None           # after submit_frame: where the hand's arrays go
         # Where the in-process track has got to, its random generator included: the worker goes
         # on exactly as this process would have.
@@ -842,6 +841,19 @@ class _RemoteTrack:
         self.conn.send((local.label, local.model.side, local.base_model.shape.as_dict(), cfg, lm_cfg, pmf_cfg,
                         seed, state))
         self._bg_sent = None
+
+    # The worker's process, socket and frame buffer (None once closed, or without memory files).
+    @property
+    def proc(self) -> subprocess.Popen:
+        return self.worker.proc
+
+    @property
+    def conn(self) -> Connection:
+        return self.worker.conn
+
+    @property
+    def shared(self) -> "_SharedFrame | None":
+        return self.worker.shared
 
     def submit(self, hand, depth, K, background, threshold) -> None:
         # The reference frame crosses the pipe only when it changes.
@@ -907,7 +919,6 @@ class _RemoteTrack:
 
     def close(self) -> None:
         self.worker.close()
-        self.shared = None
 
 
 class _WorkerProcess:
