@@ -198,10 +198,10 @@ def settle_vs_gentle_strike():
     s = Scene(40)
     # Right index settles onto the desk at 0.05 m/s (5 mm in the last 0.1 s before touch-down).
     s.move(RIGHT, INDEX, 2, list(np.round(np.arange(15.0, 0.9, -5.0 / 3.0), 2)) + [1.0] * 8 + [12.0])
-    # Left index: a gentle strike, 11 mm in 0.1 s (0.11 m/s) from 12 mm.
-    s.move(LEFT, INDEX, 25, [12.0, 8.5, 5.0, 1.0, 1.0, 9.0])
+    # Left index: a gentle strike, 13 mm in 0.1 s (0.13 m/s) from 14 mm.
+    s.move(LEFT, INDEX, 25, [14.0, 9.5, 5.0, 1.0, 1.0, 9.0])
     return s.document("settle_vs_gentle_strike", "A fingertip settling onto the desk at 0.05 m/s presses "
-                      "nothing; a gentle strike at 0.11 m/s presses.",
+                      "nothing; a gentle strike at 0.13 m/s presses.",
                       [(28, "KEY_F", "down"), (30, "KEY_F", "up")])
 
 

@@ -119,13 +119,19 @@ class PressConfig:
         double letter's lift releases the key.
     min_down_velocity_mps: a strike comes down from above up_height_m at least this fast on
         average (m/s, from a frame within velocity_window_s before touch-down to the touch-down
-        frame). Strikes arrive at 0.2-0.5 m/s and cross the hysteresis band within a frame or two;
-        0.1 m/s still accepts a gentle strike (10 mm in 90 ms) and the typist's double letters
-        (a re-lift of at least 12 mm, struck down within a frame or two). Fingers that follow a
-        striking neighbour down to their hover height (tendon coupling) do it more slowly; with
-        the fitter's height errors near the desk, 0.06 m/s let such fingers type: on the front
-        camera's three bench sentences the CER was 0.34 at 0.06 m/s and 0.28 at 0.1 m/s (0.32 at
-        0.15 m/s, where gentle strikes are lost), with no change from the true fingertips.
+        frame). Strikes arrive at 0.2-0.5 m/s and cross the hysteresis band within a frame or two
+        (the virtual typist's true fingertips: 0.2 m/s median, 0.12 m/s at the 1st percentile,
+        over the last 0.1 s before contact); 0.12 m/s still accepts a gentle strike (12 mm in
+        0.1 s) and the typist's double letters (a re-lift of at least 12 mm, struck down within a
+        frame or two). Slower falls are not strikes: fingers that follow a striking neighbour
+        down to their hover height (tendon coupling), and the first fingertip of a hand settling
+        onto the desk to rest, which lands at about 0.1 m/s. Measured with the fitter's height
+        errors near the desk: 0.06 -> 0.1 m/s took the front camera's three bench sentences from
+        CER 0.34 to 0.28 (0.32 at 0.15 m/s, where gentle strikes were lost, with the fitter of
+        then). 0.1 -> 0.12, replayed on recorded runs at 60 wpm (3 sentences tuned on, 6 not,
+        per camera, and four 60 s idle runs): front CER 0.017 -> 0.008 and 0.047 -> 0.030,
+        overhead 0.26 -> 0.24 and 0.22 -> 0.22, idle false presses 2 -> 1; at 0.14 m/s the
+        front camera begins to lose gentle strikes again. No change from the true fingertips.
     velocity_window_s: how far back the lift is looked for (0.1 s = 3 frames at 30 fps).
     min_dwell_s: least time a key stays down (0.03 s: a one-frame contact at 30 fps is kept).
     debounce_s: least time between two presses of the same finger. 0.08 s lies between a bounce
@@ -190,7 +196,7 @@ class PressConfig:
 
     down_height_m: float = 0.0065
     up_height_m: float = 0.0085
-    min_down_velocity_mps: float = 0.1
+    min_down_velocity_mps: float = 0.12
     velocity_window_s: float = 0.10
     min_dwell_s: float = 0.03
     debounce_s: float = 0.08
