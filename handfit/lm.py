@@ -46,8 +46,18 @@ class LMConfig:
     """Every tolerance of the LM solver (metres, radians)."""
 
     iterations: int = 4
-    model_samples: int = 300         # clearly visible vertices paired with data, per step
-    data_samples: int = 500          # measurements paired with the model, per step
+    # Pairs per step: clearly visible vertices paired with data (model -> data), and
+    # measurements paired with the model (data -> model). Seen from above, a finger's length and
+    # curl lie along the surface: the point-to-plane model->data pairs hardly see them, and it is
+    # the few measurements at the fingertip's end, among a sample of the whole hand, that pull
+    # the fingertip out to where the data ends. 500 measurements and 300 vertices left the
+    # overhead camera's fingertip 3.9 +- 6.3 mm off along the keyboard's depth at touch-down;
+    # 1000 and 200 (the vertices pay for the measurements) 2.1 +- 4.7 mm, and its typing errors
+    # halved (9 sentences at 60 wpm: CER 0.23 -> 0.12; the front camera's equal). Both the data
+    # side's larger share and its smaller sampling noise count: doubling its weight at 500 gave
+    # about half of that.
+    model_samples: int = 200
+    data_samples: int = 1000
     sigma_m: float = 0.002            # a residual of this size costs 1
     huber_m: float = 0.004            # beyond this a pair's weight falls off as 1/|r|
     tangent_weight: float = 0.5       # weight of a pair's offset along the surface (normal: 1)
