@@ -53,9 +53,11 @@ class LMConfig:
     # the fingertip out to where the data ends. 500 measurements and 300 vertices left the
     # overhead camera's fingertip 3.9 +- 6.3 mm off along the keyboard's depth at touch-down;
     # 1000 and 200 (the vertices pay for the measurements) 2.1 +- 4.7 mm, and its typing errors
-    # halved (9 sentences at 60 wpm: CER 0.23 -> 0.12; the front camera's equal). Both the data
-    # side's larger share and its smaller sampling noise count: doubling its weight at 500 gave
-    # about half of that.
+    # halved (9 sentences at 60 wpm: CER 0.23 -> 0.12; the front camera's 0.023 -> 0.030, within
+    # the runs' spread). Both the data side's larger share and its smaller sampling noise count:
+    # doubling its weight at 500 gave about half of that. The cost: on bench/fit.py's foreign
+    # skin the fingertips came out 0.2-0.4 mm further off, and 1000 with 300 vertices did not,
+    # but took 25-45 % longer per solve.
     model_samples: int = 200
     data_samples: int = 1000
     sigma_m: float = 0.002            # a residual of this size costs 1

@@ -73,9 +73,9 @@ def test_lm_does_not_shrink_a_hand_it_fits_exactly():
     """Started at the truth, the scale stays where it is: measurements lie on the facets between
     vertices, and measured against a vertex's tangent plane (or from a vertex, in the middle of
     a large facet) they would pull the surface inwards and shrink the hand (by 2.5 % it was).
-    What is left is the outline's measurements, a little inside the skin's silhouette: 0.65 %
-    with LMConfig's 1000 measurements and 200 vertices per step (0.3 % with 1000 and 300, 0.0 %
-    with the 500 and 300 of before), under a millimetre at the fingertips."""
+    The more measurements per step against vertices, the more a little shrink remains: 0.65 %
+    with LMConfig's 1000 measurements and 200 vertices (0.3 % with 1000 and 300, 0.0 % with the
+    500 and 300 of before), under a millimetre at the fingertips."""
     truth = HandModel.load("right", HandShape(scale=0.95, finger_length=(1.0, 1.04, 0.98, 1.02, 1.0)))
     scales = []
     for k, x in enumerate((-0.03, 0.0, 0.03)):
