@@ -583,3 +583,16 @@ def prior_terms(q, q_prev, has_prev, temporal_w, twist, twist_sigma, dip, pip, d
         cost += 0.5 * r * r
         g[31] += r / width_sigma
     return cost
+
+
+@_jit
+def normal_rows(nrm, J, rows, out):
+    """out[i] = nrm[i] . J[rows[i]]: each pair's Jacobian along its normal ((p, n) from nrm
+    (p, 3), J (v, 3, n) and rows (p,) into J), without gathering J's rows first. The products
+    are summed x + y + z in that order, as the numpy expression they replace."""
+    n = J.shape[2]
+    for i in range(rows.shape[0]):
+        r = rows[i]
+        a, b, c = nrm[i, 0], nrm[i, 1], nrm[i, 2]
+        for j in range(n):
+            out[i, j] = a * J[r, 0, j] + b * J[r, 1, j] + c * J[r, 2, j]

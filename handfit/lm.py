@@ -337,10 +337,8 @@ class LMSolver:
             cost = 0.5 * np.sum(wp * e2)
             a_p, b_p = wp * tp, wp * (1.0 - tp)
             Jt = Jv.take(row_of, axis=0)                                                # (p, 3, n_par)
-            # n^T J, summed in place (the same additions, in the same order, as a + b + c)
-            Jn = nrm[:, 0, None] * Jt[:, 0]
-            Jn += nrm[:, 1, None] * Jt[:, 1]
-            Jn += nrm[:, 2, None] * Jt[:, 2]
+            Jn = np.empty((len(row_of), n_par))                                         # (p, n_par): n^T J
+            kernels.normal_rows(nrm, Jv, row_of, Jn)
             a_v = np.bincount(row_of, weights=a_p, minlength=len(paired))
             Jf = Jv.reshape(-1, n_par)
             H = ((Jf * np.repeat(a_v, 3)[:, None]).T @ Jf + (Jn * b_p[:, None]).T @ Jn) / c.sigma_m ** 2
