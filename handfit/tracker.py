@@ -186,15 +186,15 @@ class HandTrack:
             st.initialised = True
         else:
             q0 = self.q.copy()
+            n_it = None       # the usual steps, unless a fingertip moved fast in the last frame
             if self.q_prev is not None:
                 # Constant-velocity prediction: a striking finger covers 2 cm in a frame or two,
                 # more than a few damped steps can follow from a standing start.
                 q0 = self.model.clamp(q0 + self._predict_gains() * (self.q - self.q_prev))
-            n_it = None
-            if self.q_prev is not None and self.cfg.lm_iterations_moving > self.cfg.lm_iterations:
-                tips = self.model.fingertips(self.q) - self.model.fingertips(self.q_prev)
-                if float(np.max(np.einsum("ij,ij->i", tips, tips))) > (self.cfg.moving_tip_m / self.scale) ** 2:
-                    n_it = self.cfg.lm_iterations_moving
+                if self.cfg.lm_iterations_moving > self.cfg.lm_iterations:
+                    tips = self.model.fingertips(self.q) - self.model.fingertips(self.q_prev)
+                    if float(np.max(np.einsum("ij,ij->i", tips, tips))) > (self.cfg.moving_tip_m / self.scale) ** 2:
+                        n_it = self.cfg.lm_iterations_moving
             q, it = self._fit(data, q0, K, self.q, iterations=n_it)
             if self.cfg.solver == "lm" and self.cfg.retry_every > 0 and self.frames % self.cfg.retry_every == 0:
                 q = self.retry_finger(data, q, K)

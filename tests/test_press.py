@@ -771,6 +771,27 @@ def test_hidden_fingertips_read_near_the_desk_do_not_make_a_strike_wait_for_the_
     assert [(c, d) for _, c, d in _as_tuples(events)] == [("KEY_J", True), ("KEY_J", False)]
 
 
+def test_a_hand_hovering_low_still_types_and_a_resting_hand_does_not():
+    """The tracker reads a typist's fingers hovering 8 mm above the keys a few millimetres low:
+    four of them at 5 mm are under down_height_m but not on the desk (rest_height_m), so the
+    hand is not resting and the index's strike types J. The same strike with the four fingers
+    on the desk (1 mm) is a resting hand's: nothing."""
+    def typed(others_mm: float) -> list[str]:
+        detector = PressDetector(LAYOUT)
+        assert PressConfig().rest_height_m < 5e-3 < PressConfig().down_height_m
+        ones = np.ones(2)
+        out = []
+        for k, index_mm in enumerate([15.0, 15.0, 0.5, 0.5, 0.5, 0.5, 0.5, 15.0, 15.0]):
+            heights, keys = _frame()
+            heights[RIGHT] = others_mm / 1000.0
+            heights[RIGHT, INDEX] = index_mm / 1000.0
+            out += [e.code for e in detector.update(frame_time(k), heights, keys, ones) if e.down]
+        return out
+
+    assert typed(5.0) == ["KEY_J"]
+    assert typed(1.0) == []
+
+
 def test_works_with_a_key_plane_like_object():
     class KeyPlaneLike:
         layout = LAYOUT
@@ -817,6 +838,11 @@ def test_detector_needs_a_layout():
 def test_press_config_errors_name_the_field(kwargs, message):
     with pytest.raises(ValueError, match=message):
         PressConfig(**kwargs)
+
+
+def test_rest_height_above_the_near_height_is_refused():
+    with pytest.raises(ValueError, match=r"rest_height_m \(0.01\) must not exceed rest_near_height_m \(0.008\)"):
+        PressConfig(rest_height_m=0.01)
 
 
 def test_press_config_loads_through_the_config_file_machinery():
@@ -874,29 +900,3 @@ def _main(argv: list[str]) -> int:
 
 if __name__ == "__main__":
     sys.exit(_main(sys.argv[1:]))
-
-
-def test_a_hand_hovering_low_still_types_and_a_resting_hand_does_not():
-    """The tracker reads a typist's fingers hovering 8 mm above the keys a few millimetres low:
-    four of them at 5 mm are under down_height_m but not on the desk (rest_height_m), so the
-    hand is not resting and the index's strike types J. The same strike with the four fingers
-    on the desk (1 mm) is a resting hand's: nothing."""
-    def typed(others_mm: float) -> list[str]:
-        detector = PressDetector(LAYOUT)
-        assert PressConfig().rest_height_m < 5e-3 < PressConfig().down_height_m
-        ones = np.ones(2)
-        out = []
-        for k, index_mm in enumerate([15.0, 15.0, 0.5, 0.5, 0.5, 0.5, 0.5, 15.0, 15.0]):
-            heights, keys = _frame()
-            heights[RIGHT] = others_mm / 1000.0
-            heights[RIGHT, INDEX] = index_mm / 1000.0
-            out += [e.code for e in detector.update(frame_time(k), heights, keys, ones) if e.down]
-        return out
-
-    assert typed(5.0) == ["KEY_J"]
-    assert typed(1.0) == []
-
-
-def test_rest_height_above_the_near_height_is_refused():
-    with pytest.raises(ValueError, match=r"rest_height_m \(0.01\) must not exceed rest_near_height_m \(0.008\)"):
-        PressConfig(rest_height_m=0.01)
