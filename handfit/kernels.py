@@ -586,13 +586,110 @@ def prior_terms(q, q_prev, has_prev, temporal_w, twist, twist_sigma, dip, pip, d
 
 
 @_jit
-def normal_rows(nrm, J, rows, out):
-    """out[i] = nrm[i] . J[rows[i]]: each pair's Jacobian along its normal ((p, n) from nrm
-    (p, 3), J (v, 3, n) and rows (p,) into J), without gathering J's rows first. The products
-    are summed x + y + z in that order, as the numpy expression they replace."""
-    n = J.shape[2]
-    for i in range(rows.shape[0]):
-        r = rows[i]
-        a, b, c = nrm[i, 0], nrm[i, 1], nrm[i, 2]
+def normal_equations(J, row_of, nrm, a_p, b_p, dp, dn, H, g):
+    """The pairs' Gauss-Newton normal equations, H = sum_p J_p^T W_p J_p and g = sum_p J_p^T W_p d_p
+    with W_p = a_p I + b_p n_p n_p^T (a pair's isotropic and along-normal weights), from J (v, 3, n)
+    the Jacobian at the paired vertices, row_of (p,) each pair's row of J, nrm (p, 3) its unit
+    normal, a_p, b_p (p,), dp (p, 3) its offset and dn (p,) = n_p . dp. H (n, n), g (n,): written.
+
+    1. per vertex, its pairs' weights summed into one symmetric 3x3 W_v and its offsets into
+       r_v = sum_p W_p d_p (a vertex has one to a dozen pairs);
+    2. per vertex, H += J_v^T W_v J_v and g += J_v^T r_v over the columns J_v moves at all: a
+       fingertip's vertex moves with the palm, its finger and the shape, a dozen of the 32
+       columns, so this is several times fewer products than the dense J^T W J.
+    """
+    nv, _, n = J.shape
+    W = np.zeros((nv, 6))           # xx, xy, xz, yy, yz, zz
+    r = np.zeros((nv, 3))
+    for p in range(row_of.shape[0]):        # 1.
+        v = row_of[p]
+        a, b = a_p[p], b_p[p]
+        nx, ny, nz = nrm[p, 0], nrm[p, 1], nrm[p, 2]
+        W[v, 0] += a + b * nx * nx
+        W[v, 1] += b * nx * ny
+        W[v, 2] += b * nx * nz
+        W[v, 3] += a + b * ny * ny
+        W[v, 4] += b * ny * nz
+        W[v, 5] += a + b * nz * nz
+        bd = b * dn[p]
+        r[v, 0] += a * dp[p, 0] + bd * nx
+        r[v, 1] += a * dp[p, 1] + bd * ny
+        r[v, 2] += a * dp[p, 2] + bd * nz
+    for i in range(n):
+        g[i] = 0.0
         for j in range(n):
-            out[i, j] = a * J[r, 0, j] + b * J[r, 1, j] + c * J[r, 2, j]
+            H[i, j] = 0.0
+    cols = np.empty(n, dtype=np.int64)
+    T = np.empty((n, 3))            # W_v J_v, column by column
+    for v in range(nv):                     # 2.
+        k = 0
+        for j in range(n):
+            if J[v, 0, j] != 0.0 or J[v, 1, j] != 0.0 or J[v, 2, j] != 0.0:
+                cols[k] = j
+                k += 1
+        for t in range(k):
+            j = cols[t]
+            x, y, z = J[v, 0, j], J[v, 1, j], J[v, 2, j]
+            T[t, 0] = W[v, 0] * x + W[v, 1] * y + W[v, 2] * z
+            T[t, 1] = W[v, 1] * x + W[v, 3] * y + W[v, 4] * z
+            T[t, 2] = W[v, 2] * x + W[v, 4] * y + W[v, 5] * z
+            g[j] += x * r[v, 0] + y * r[v, 1] + z * r[v, 2]
+        for t in range(k):
+            j = cols[t]
+            x, y, z = J[v, 0, j], J[v, 1, j], J[v, 2, j]
+            for u in range(t, k):
+                H[j, cols[u]] += x * T[u, 0] + y * T[u, 1] + z * T[u, 2]
+    for i in range(n):                      # (cols ascend: the upper triangle was summed)
+        for j in range(i):
+            H[i, j] = H[j, i]
+
+
+@_jit
+def damped_solve(H, d, g, L, out):
+    """out = -(H + diag(d))^-1 g by Cholesky, for H (n, n) symmetric positive semi-definite (a
+    Gauss-Newton matrix) and d (n,) > 0 (the damping): the matrix is then positive definite.
+    L (n, n): scratch. Returns False, out unwritten, if a pivot is not positive (H was not
+    semi-definite, or not finite): the caller falls back to a general solver. numpy's general
+    solver costs ten times more for these 32 x 32 systems, in its fixed cost per call."""
+    n = H.shape[0]
+    for j in range(n):                      # L L^T = H + diag(d), column by column
+        s = H[j, j] + d[j]
+        for k in range(j):
+            s -= L[j, k] * L[j, k]
+        if not s > 0.0:
+            return False
+        ljj = np.sqrt(s)
+        L[j, j] = ljj
+        for i in range(j + 1, n):
+            s = H[i, j]
+            for k in range(j):
+                s -= L[i, k] * L[j, k]
+            L[i, j] = s / ljj
+    for i in range(n):                      # L y = -g
+        s = -g[i]
+        for k in range(i):
+            s -= L[i, k] * out[k]
+        out[i] = s / L[i, i]
+    for i in range(n - 1, -1, -1):          # L^T x = y
+        s = out[i]
+        for k in range(i + 1, n):
+            s -= L[k, i] * out[k]
+        out[i] = s / L[i, i]
+    return True
+
+
+@_jit
+def pair_cost(V, idx, target, nrm, tp, wp, inv_sigma):
+    """0.5 sum_p wp_p (tp_p |d_p|^2 + (1 - tp_p) (n_p . d_p)^2), d_p = (V[idx_p] - target_p) inv_sigma:
+    the LM solver's pair cost at a trial pose (V (v, 3) its skin; idx (p,) the pairs' vertices;
+    target, nrm (p, 3); tp, wp (p,) tangent and robust weights, kept from the linearisation)."""
+    cost = 0.0
+    for p in range(idx.shape[0]):
+        v = idx[p]
+        dx = (V[v, 0] - target[p, 0]) * inv_sigma
+        dy = (V[v, 1] - target[p, 1]) * inv_sigma
+        dz = (V[v, 2] - target[p, 2]) * inv_sigma
+        dn = nrm[p, 0] * dx + nrm[p, 1] * dy + nrm[p, 2] * dz
+        t = tp[p]
+        cost += wp[p] * (t * (dx * dx + dy * dy + dz * dz) + (1.0 - t) * dn * dn)
+    return 0.5 * cost

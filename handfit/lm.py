@@ -327,8 +327,8 @@ class LMSolver:
             # equations are assembled from these directly, never forming M or M J:
             #   J^T W J = sum_p w_p (t_p J^T J + (1 - t_p) (n^T J)^T (n^T J)),
             #   J^T W r = sum_p w_p (t_p J^T d + (1 - t_p) (n . d) (n^T J)^T)   (over sigma_m^2),
-            # and the isotropic part, J_v^T J_v, once per paired vertex v with its pairs'
-            # weights summed.
+            # once per paired vertex with its pairs' 3x3 weights summed, and only over the
+            # columns that move it (`kernels.normal_equations`).
             tp = np.concatenate([np.full(n1, c.tangent_weight), d2m_tw])                # (p,)
             dp = (Vv.take(rows, axis=0) - target) / c.sigma_m                           # (p, 3)
             dn = _rowdot(nrm, dp)
@@ -336,13 +336,10 @@ class LMSolver:
             wp = _huber(np.sqrt(e2), c.huber_m / c.sigma_m)
             cost = 0.5 * np.sum(wp * e2)
             a_p, b_p = wp * tp, wp * (1.0 - tp)
-            Jt = Jv.take(row_of, axis=0)                                                # (p, 3, n_par)
-            Jn = np.empty((len(row_of), n_par))                                         # (p, n_par): n^T J
-            kernels.normal_rows(nrm, Jv, row_of, Jn)
-            a_v = np.bincount(row_of, weights=a_p, minlength=len(paired))
-            Jf = Jv.reshape(-1, n_par)
-            H = ((Jf * np.repeat(a_v, 3)[:, None]).T @ Jf + (Jn * b_p[:, None]).T @ Jn) / c.sigma_m ** 2
-            g = (Jt.reshape(-1, n_par).T @ (a_p[:, None] * dp).reshape(-1) + Jn.T @ (b_p * dn)) / c.sigma_m
+            H, g = np.empty((n_par, n_par)), np.empty(n_par)
+            kernels.normal_equations(Jv, row_of, nrm, a_p, b_p, dp, dn, H, g)
+            H /= c.sigma_m ** 2
+            g /= c.sigma_m
             if A_sil is not None:
                 H += A_sil.T @ A_sil
                 g += A_sil.T @ r_sil
@@ -354,8 +351,11 @@ class LMSolver:
             cost += cp
             # 5. damped step, accepted if it lowers the cost on these pairs.
             diag = np.diag(H).copy()
+            step, L = np.empty(n_par), np.empty((n_par, n_par))
             for _ in range(3):
-                step = np.linalg.solve(H + mu * np.diag(diag) + np.diag(self._step_w[:n_par]), -g)
+                damp = mu * diag + self._step_w[:n_par]
+                if not kernels.damped_solve(H, damp, g, L, step):
+                    step = np.linalg.solve(H + np.diag(damp), -g)
                 q_new = np.clip(q + step[:30], self._lo, self._hi)
                 s_new = float(np.clip(s + step[30], *c.scale_range)) if estimate_scale else s
                 w_new = float(np.clip(w + step[31], *c.width_range)) if fit_width else w
@@ -370,10 +370,7 @@ class LMSolver:
                 # it, and when the step is taken the next pairing starts from it.
                 posed_new = m_new._posed(q_new)
                 V_new = scaled(m_new._skin(posed_new), q_new, s_new)
-                dp_new = (V_new.take(idx, axis=0) - target) / c.sigma_m
-                dn_new = _rowdot(nrm, dp_new)
-                e2_new = tp * _rowdot(dp_new, dp_new) + (1.0 - tp) * dn_new * dn_new
-                cost_new = (0.5 * np.sum(wp * e2_new)
+                cost_new = (kernels.pair_cost(V_new, idx, target, nrm, tp, wp, 1.0 / c.sigma_m)
                             + self._priors(q_new, s_new, w_new, q_prev, n_par, cost_only=True, posed=posed_new)
                             + (0.0 if sil_idx is None else
                                self._outside_terms(data, V_new.take(sil_idx, axis=0), K, rows=False)[1]))

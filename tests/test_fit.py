@@ -87,6 +87,49 @@ def test_lm_does_not_shrink_a_hand_it_fits_exactly():
     assert np.mean(scales) == pytest.approx(1.0, abs=0.008)
 
 
+def test_lm_normal_equations_are_the_dense_sums():
+    """The compiled assembly, per vertex over the columns that move it, gives the normal equations
+    J^T W J and J^T W d of the dense sums, W_p = a_p I + b_p n_p n_p^T per pair."""
+    from handfit import kernels
+    model = HandModel.load("right")
+    q = typing_pose(model)
+    rng = np.random.default_rng(0)
+    verts = rng.choice(len(model.rest_vertices), 300, replace=False)
+    J = np.zeros((300, 3, 32))
+    J[:, :, :30] = model.jacobian(q, verts)
+    J[:, :, 30:] = rng.normal(size=(300, 3, 2))
+    J[:50, :, 6:30] = 0.0                         # (a rigid step's zeroed finger columns)
+    row_of = np.concatenate([np.arange(300), rng.integers(0, 300, 500)])
+    nrm = rng.normal(size=(800, 3))
+    nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+    a, b, dp = rng.random(800), rng.random(800), rng.normal(size=(800, 3))
+    dn = np.einsum("pi,pi->p", nrm, dp)
+    W = a[:, None, None] * np.eye(3) + b[:, None, None] * nrm[:, :, None] * nrm[:, None, :]
+    Jp = J[row_of]
+    H_dense = np.einsum("pim,pij,pjn->mn", Jp, W, Jp)
+    g_dense = np.einsum("pim,pij,pj->m", Jp, W, dp)
+    H, g = np.empty((32, 32)), np.empty(32)
+    kernels.normal_equations(J, row_of, nrm, a, b, dp, dn, H, g)
+    np.testing.assert_allclose(H, H_dense, rtol=1e-12, atol=1e-12 * np.abs(H_dense).max())
+    np.testing.assert_allclose(g, g_dense, rtol=1e-12, atol=1e-12 * np.abs(g_dense).max())
+
+
+def test_lm_damped_step_is_the_linear_solve_or_refuses():
+    """The damped step solves (H + diag(d)) x = -g; for a matrix that is not positive definite it
+    refuses (the solver then takes numpy's general solve) instead of returning garbage."""
+    from handfit import kernels
+    rng = np.random.default_rng(1)
+    A = rng.normal(size=(80, 32))
+    H, d, g = A.T @ A, rng.random(32) + 0.1, rng.normal(size=32)
+    x, L = np.empty(32), np.empty((32, 32))
+    assert kernels.damped_solve(H, d, g, L, x)
+    np.testing.assert_allclose(x, np.linalg.solve(H + np.diag(d), -g), rtol=1e-9, atol=1e-12)
+    H[5, 5] = -1e3
+    assert not kernels.damped_solve(H, d, g, L, x)
+    H[5, 5] = np.nan
+    assert not kernels.damped_solve(H, d, g, L, x)
+
+
 def test_pmf_lowers_the_error_and_its_step_rule(scene, monkeypatch):
     truth, qt, data = scene
     model = HandModel.load("right")
