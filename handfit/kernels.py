@@ -70,20 +70,25 @@ def skin_directions(G34, bone_index, bone_weight, D, idx, out):
 
 
 @_jit
-def fill_jacobian(G34, bone_index, rest, dep_sum, dep_revolute, axes, origins, idx, scale, J):
+def fill_jacobian(G34, bone_index, bone_weight, rest, moves, axes, origins, idx, scale, J):
     """The model Jacobian (eq. 5) at the vertices idx, into J.
 
-    G34: (B, 3, 4); bone_index: (V, 4); rest: (V, 3); dep_sum: (V, 30) W_j, the weight of a
-    vertex's bones that move with DOF j; dep_revolute: (V, 4, 27) D_kj for the revolute DOFs 3-29;
-    axes, origins: (30, 3) world axis and a point on it per DOF; idx: (n,) vertices; scale: factor
-    of the revolute columns (the hand scaled about its wrist: 1.0 for the plain model).
+    G34: (B, 3, 4); bone_index, bone_weight: (V, 4); rest: (V, 3); moves: (B, 30) 1.0 where the
+    bone moves with the DOF, else 0.0; axes, origins: (30, 3) world axis and a point on it per
+    DOF; idx: (n,) vertices; scale: factor of the revolute columns (the hand scaled about its
+    wrist: 1.0 for the plain model).
     J: (n, 3, >=30) float64, columns 0-29 written:
     1. x_k = G_k [v0; 1] for the vertex's four bones;
-    2. translations (DOFs 0-2): W_j omega_j;
-    3. rotations: omega_j x (S_j - W_j o_j), S_j = sum_k D_kj x_k.
+    2. per DOF j, D_kj = w_k moves[bone k, j] and W_j = sum_k D_kj, the weight of the vertex's
+       bones that move with it;
+    3. translations (DOFs 0-2): W_j omega_j;
+    4. rotations: omega_j x (S_j - W_j o_j), S_j = sum_k D_kj x_k.
+    (The bone table, 20 x 30, rather than D per vertex: the loop then reads a few hundred bytes
+    per vertex instead of a kilobyte, and a frame's Jacobians stay in the cache.)
     """
     nb_ = bone_index.shape[1]
     xk = np.empty((nb_, 3))
+    D = np.empty(nb_)
     for r in range(idx.shape[0]):
         v = idx[r]
         x, y, z = rest[v, 0], rest[v, 1], rest[v, 2]
@@ -92,25 +97,26 @@ def fill_jacobian(G34, bone_index, rest, dep_sum, dep_revolute, axes, origins, i
             xk[k, 0] = g[0, 0] * x + g[0, 1] * y + g[0, 2] * z + g[0, 3]
             xk[k, 1] = g[1, 0] * x + g[1, 1] * y + g[1, 2] * z + g[1, 3]
             xk[k, 2] = g[2, 0] * x + g[2, 1] * y + g[2, 2] * z + g[2, 3]
-        for j in range(3):              # 2.
-            w = dep_sum[v, j]
-            J[r, 0, j] = w * axes[j, 0]
-            J[r, 1, j] = w * axes[j, 1]
-            J[r, 2, j] = w * axes[j, 2]
-        for jj in range(dep_revolute.shape[2]):     # 3.
-            j = jj + 3
-            w = dep_sum[v, j]
+        for j in range(moves.shape[1]):
+            w = 0.0                     # 2.
+            for k in range(nb_):
+                D[k] = bone_weight[v, k] * moves[bone_index[v, k], j]
+                w += D[k]
+            if j < 3:                   # 3.
+                J[r, 0, j] = w * axes[j, 0]
+                J[r, 1, j] = w * axes[j, 1]
+                J[r, 2, j] = w * axes[j, 2]
+                continue
             if w == 0.0:
                 J[r, 0, j] = 0.0
                 J[r, 1, j] = 0.0
                 J[r, 2, j] = 0.0
                 continue
-            sx = sy = sz = 0.0
+            sx = sy = sz = 0.0          # 4.
             for k in range(nb_):
-                d = dep_revolute[v, k, jj]
-                sx += d * xk[k, 0]
-                sy += d * xk[k, 1]
-                sz += d * xk[k, 2]
+                sx += D[k] * xk[k, 0]
+                sy += D[k] * xk[k, 1]
+                sz += D[k] * xk[k, 2]
             rx = sx - w * origins[j, 0]
             ry = sy - w * origins[j, 1]
             rz = sz - w * origins[j, 2]

@@ -59,10 +59,7 @@ class HandModel:
         self.region = skin.region
         rest_pose = self.skeleton.forward(self.rest_pose())
         self._rest_inv = np.linalg.inv(rest_pose.bone2world)
-        # Per vertex and DOF, the weight of its bones that move with the DOF: (V, 30, 4) and (V, 30).
-        dep = self.bone_weight[:, :, None] * self.skeleton.depends[self.bone_index]
-        self._dep_t_revolute = np.ascontiguousarray(dep[:, :, 3:])   # (V, 4, 27): DOFs 3-29
-        self._dep_sum = dep.sum(axis=1)
+        self._moves = np.ascontiguousarray(self.skeleton.depends, dtype=np.float64)  # (20, 30) bone moves with DOF
         self._all = np.arange(len(self.rest_vertices))
         self._width_dir: np.ndarray | None = None     # see width_direction
         self._cache: _Posed | None = None
@@ -305,6 +302,6 @@ class HandModel:
         """`jacobian` into J (n, 3, 30) (a view will do), its revolute columns times `scale` if
         given (the hand scaled about its wrist). idx unchecked: for the solvers' inner loops."""
         pose = posed.pose
-        kernels.fill_jacobian(posed.G34, self.bone_index, self.rest_vertices, self._dep_sum, self._dep_t_revolute,
+        kernels.fill_jacobian(posed.G34, self.bone_index, self.bone_weight, self.rest_vertices, self._moves,
                               pose.axes, pose.origins, np.asarray(idx, dtype=np.int64),
                               1.0 if scale is None else float(scale), J)
