@@ -699,3 +699,13 @@ def pair_cost(V, idx, target, nrm, tp, wp, inv_sigma):
         t = tp[p]
         cost += wp[p] * (t * (dx * dx + dy * dy + dz * dz) + (1.0 - t) * dn * dn)
     return 0.5 * cost
+
+
+@_jit
+def scale_about(V, tx, ty, tz, s, out):
+    """out = s (V - t) + t for V (n, 3): points scaled by s about t (the LM solver's hand scale,
+    about the wrist), without numpy's three temporaries."""
+    for i in range(V.shape[0]):
+        out[i, 0] = s * (V[i, 0] - tx) + tx
+        out[i, 1] = s * (V[i, 1] - ty) + ty
+        out[i, 2] = s * (V[i, 2] - tz) + tz

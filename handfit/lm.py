@@ -126,9 +126,11 @@ class FitResult:
 
 
 def scaled(V: np.ndarray, q: np.ndarray, s: float) -> np.ndarray:
-    """Points of a hand of scale s: s (x - t) + t about the wrist t = q[:3]."""
-    t = q[:3]
-    return s * (V - t) + t
+    """Points of a hand of scale s: s (x - t) + t about the wrist t = q[:3]. V: (n, 3) metres."""
+    V = np.ascontiguousarray(V, dtype=np.float64)
+    out = np.empty_like(V)
+    kernels.scale_about(V, float(q[0]), float(q[1]), float(q[2]), float(s), out)
+    return out
 
 
 def _huber(r: np.ndarray, h: float) -> np.ndarray:
