@@ -30,9 +30,11 @@ FPS = 30.0
 HOVER_MM = 15.0
 # The goldens are written for hands hovering 10-20 mm, with thresholds to match; they carry this
 # configuration in their file so that tuning the defaults to the virtual typist leaves them be.
-# They were written for key-downs in the touch-down frame (aim_s = 0); test_golden_with_aim runs
-# them with the default aim as well, and the aim_* goldens test the aim itself.
+# They are written for key-downs in the touch-down frame (aim_s = 0, the default); test_golden_with_aim
+# runs them with a frame's aim as well, and the aim_* goldens test the aim itself.
 WIDE = {"down_height_m": 0.004, "up_height_m": 0.008, "rest_near_height_m": 0.012, "aim_s": 0.0}
+# The aim of one frame at 30 fps (PressConfig.aim_s), for the tests of the aim.
+AIM = {"aim_s": 0.03}
 HOME_KEYS = [["KEY_SPACE", "KEY_F", "KEY_D", "KEY_S", "KEY_A"],
              ["KEY_SPACE", "KEY_J", "KEY_K", "KEY_L", "KEY_SEMICOLON"]]
 LEFT, RIGHT = 0, 1
@@ -48,7 +50,7 @@ class KeysOnly:
     """The part of a layout the detector reads: `keys`, each with an evdev `code`."""
 
     CODES = ("KEY_A", "KEY_S", "KEY_D", "KEY_F", "KEY_J", "KEY_K", "KEY_L", "KEY_SEMICOLON",
-             "KEY_SPACE", "KEY_LEFTSHIFT", "KEY_RIGHTSHIFT", "KEY_X")
+             "KEY_SPACE", "KEY_LEFTSHIFT", "KEY_RIGHTSHIFT", "KEY_X", "KEY_CAPSLOCK")
 
     def __init__(self):
         self.keys = tuple(_Key(c) for c in self.CODES)
@@ -216,8 +218,8 @@ def typist_like():
     return s.document("typist_like", "The default thresholds on hands hovering as the virtual typist's "
                       "(10-16 mm), with the tracker's few millimetres of height error: a strike, and a "
                       "double letter whose lift between the presses is 12 mm, give two presses (each "
-                      "a frame after its touch-down: aim_s); the hovering fingers give none.",
-                      [(6, "KEY_J", "down"), (9, "KEY_J", "up"), (12, "KEY_J", "down"), (15, "KEY_J", "up")],
+                      "at its touch-down); the hovering fingers give none.",
+                      [(5, "KEY_J", "down"), (9, "KEY_J", "up"), (11, "KEY_J", "down"), (15, "KEY_J", "up")],
                       config={})
 
 
@@ -242,6 +244,26 @@ def shift_held():
                       "shift down, key down, key up, shift up.",
                       [(4, "KEY_LEFTSHIFT", "down"), (8, "KEY_X", "down"), (10, "KEY_X", "up"),
                        (15, "KEY_LEFTSHIFT", "up")])
+
+
+def caps_lock_struck_by_mistake():
+    s = Scene(16)
+    # The left little finger strikes A, tracked a few millimetres to its left: on caps lock.
+    s.keys[:, LEFT, LITTLE] = "KEY_CAPSLOCK"
+    s.move(LEFT, LITTLE, 3, [12.0, 0.6, 0.5, 0.6, 12.0])
+    s.move(RIGHT, INDEX, 9, [9.0, 0.5, 0.6, 12.0])
+    return s.document("caps_lock_struck_by_mistake", "A strike of three frames (100 ms) on caps lock types "
+                      "nothing (a lock key goes down only once held lock_hold_s); the next key is typed "
+                      "as usual.", [(10, "KEY_J", "down"), (12, "KEY_J", "up")])
+
+
+def caps_lock_held():
+    s = Scene(24)
+    s.keys[:, LEFT, LITTLE] = "KEY_CAPSLOCK"
+    s.move(LEFT, LITTLE, 3, [12.0, 0.6] + s.noisy(0.6, 0.2, 12) + [12.0])
+    return s.document("caps_lock_held", "Caps lock held for 0.43 s: its key-down goes out once it has been "
+                      "held 0.25 s (8 frames after touch-down), its key-up when the finger lifts.",
+                      [(12, "KEY_CAPSLOCK", "down"), (17, "KEY_CAPSLOCK", "up")])
 
 
 def shift_same_frame():
@@ -381,15 +403,16 @@ def aim_slides_onto_its_key():
     for k in range(5, 8):
         s.keys[k][RIGHT][INDEX] = "KEY_K"
     return s.document("aim_slides_onto_its_key", "A strike lands on the edge of J and settles on K in the "
-                      "next frame: the key-down waits that frame (aim_s) and K is typed.",
-                      [(5, "KEY_K", "down"), (7, "KEY_K", "up")], config={})
+                      "next frame: with an aim of a frame (aim_s) the key-down waits that frame and K "
+                      "is typed.",
+                      [(5, "KEY_K", "down"), (7, "KEY_K", "up")], config=AIM)
 
 
 def aim_quick_tap():
     s = Scene(10).move(RIGHT, INDEX, 3, [15.0, 0.5, 12.0])
     return s.document("aim_quick_tap", "A tap of one frame, lifted before the aim's frame is over: J is "
                       "pressed when it lifts and released once the minimum dwell has passed.",
-                      [(5, "KEY_J", "down"), (6, "KEY_J", "up")], config={})
+                      [(5, "KEY_J", "down"), (6, "KEY_J", "up")], config=AIM)
 
 
 def biased_finger_learns_its_floor():
@@ -399,10 +422,11 @@ def biased_finger_learns_its_floor():
     for k in range(5):
         s.move(RIGHT, INDEX, 3 + 10 * k, [15.0, 24.0, 16.0, 9.0, 9.5, 9.0, 15.0])
     return s.document("biased_finger_learns_its_floor", "A finger that reads 9 mm on the desk: its first "
-                      "two strikes teach the detector its floor and type nothing, the third types as it "
-                      "lifts, the fourth and fifth a frame after touch-down (aim_s).",
-                      [(29, "KEY_J", "down"), (30, "KEY_J", "up"), (37, "KEY_J", "down"), (39, "KEY_J", "up"),
-                       (47, "KEY_J", "down"), (49, "KEY_J", "up")], config={})
+                      "two strikes teach the detector its floor and type nothing, the third types in its "
+                      "last frame on the desk (when its floor is learnt), the fourth and fifth at "
+                      "touch-down.",
+                      [(28, "KEY_J", "down"), (29, "KEY_J", "up"), (36, "KEY_J", "down"), (39, "KEY_J", "up"),
+                       (46, "KEY_J", "down"), (49, "KEY_J", "up")], config={})
 
 
 def hand_floor_borrowed():
@@ -414,9 +438,9 @@ def hand_floor_borrowed():
     s.move(RIGHT, MIDDLE, 3, strike).move(RIGHT, MIDDLE, 13, strike).move(RIGHT, RING, 23, strike)
     s.move(RIGHT, INDEX, 33, strike).move(RIGHT, THUMB, 43, strike)
     return s.document("hand_floor_borrowed", "A hand that reads 9 mm on the desk: after three strikes "
-                      "of its fingers (the third types as it lifts) the index's first strike types a "
-                      "frame after touch-down; the thumb, whose floor is its own, types nothing yet.",
-                      [(29, "KEY_L", "down"), (30, "KEY_L", "up"), (37, "KEY_J", "down"), (39, "KEY_J", "up")],
+                      "of its fingers (the third types in its last frame on the desk) the index's first "
+                      "strike types at touch-down; the thumb, whose floor is its own, types nothing yet.",
+                      [(28, "KEY_L", "down"), (29, "KEY_L", "up"), (36, "KEY_J", "down"), (39, "KEY_J", "up")],
                       config={})
 
 
@@ -436,7 +460,7 @@ def lowered_hand_teaches_no_floor():
 
 SCENARIOS = [single_touch, hold, double_tap, bounce, resting_hand_together, resting_hand_slow,
              rest_after_press, hand_down_staggered, typing_neighbours_near, settle_vs_gentle_strike, typist_like,
-             hover, shift_held, shift_same_frame, low_confidence, confidence_drop,
+             hover, shift_held, caps_lock_struck_by_mistake, caps_lock_held, shift_same_frame, low_confidence, confidence_drop,
              hysteresis, glitch, tracking_lost, no_key, two_thumbs_space, unseen_thumb,
              struck_order_kept, neighbour_dragged_down, aim_slides_onto_its_key, aim_quick_tap,
              biased_finger_learns_its_floor, hand_floor_borrowed, lowered_hand_teaches_no_floor]
@@ -495,11 +519,10 @@ def test_golden_sequence(scenario):
 
 @pytest.mark.parametrize("scenario", SCENARIOS, ids=[s.__name__ for s in SCENARIOS])
 def test_golden_with_aim(scenario):
-    """With the default aim the same keys go down and up in the same order, each key-down at
+    """With an aim of one frame the same keys go down and up in the same order, each key-down at
     most one frame after the golden's (the wait for the fingertip to settle on its key)."""
     doc = load_golden(scenario.__name__)
-    default_aim = PressConfig().aim_s
-    events = _as_tuples(run_golden(doc, PressConfig(**dict(doc["config"], aim_s=default_aim))))
+    events = _as_tuples(run_golden(doc, PressConfig(**dict(doc["config"], **AIM))))
     expected = [(e["frame"], e["code"], e["down"]) for e in doc["expected"]]
     assert [e[1:] for e in events] == [e[1:] for e in expected], doc["description"]
     for (frame, code, down), (want, _, _) in zip(events, expected):
@@ -541,7 +564,7 @@ def _with(finger_mm: float, hand=RIGHT, finger=INDEX):
 
 
 def test_release_all_lets_go_and_a_finger_still_down_does_not_press_again():
-    detector = PressDetector(LAYOUT)
+    detector = PressDetector(LAYOUT, PressConfig(**AIM))
     ones = np.ones(2)
     assert detector.update(frame_time(0), *_with(15.0), ones) == []
     assert detector.update(frame_time(1), *_with(0.5), ones) == []        # struck: aims a frame
@@ -558,8 +581,39 @@ def test_release_all_lets_go_and_a_finger_still_down_does_not_press_again():
     assert detector.held_codes == ()
 
 
-def test_release_all_while_a_touch_down_waits_delivers_what_waited_then_releases_everything():
+def test_a_lock_key_stopped_or_dropped_before_it_went_down_sends_nothing():
+    """Caps lock on the desk for less than lock_hold_s has sent nothing, so stopping the service
+    then, or losing the hand's confidence, sends nothing either (no key-up for a key never down);
+    held longer, it went down and comes up."""
+    codes = {c: i for i, c in enumerate(LAYOUT.CODES)}
+    heights, keys = _frame()
+    keys[LEFT, LITTLE] = codes["KEY_CAPSLOCK"]
+    ones = np.ones(2)
+    for stop in ("release_all", "confidence"):
+        detector = PressDetector(LAYOUT)
+        detector.update(frame_time(0), heights, keys, ones)
+        heights[LEFT, LITTLE] = 0.0005
+        for k in range(1, 5):
+            assert detector.update(frame_time(k), heights, keys, ones) == []
+        if stop == "release_all":
+            assert detector.release_all(frame_time(5)) == []
+        else:
+            assert detector.update(frame_time(5), heights, keys, np.array([0.1, 1.0])) == []
+        assert detector.held_codes == ()
+        heights[LEFT, LITTLE] = HOVER_MM / 1000.0
     detector = PressDetector(LAYOUT)
+    detector.update(frame_time(0), heights, keys, ones)
+    heights[LEFT, LITTLE] = 0.0005
+    events = []
+    for k in range(1, 12):
+        events += detector.update(frame_time(k), heights, keys, ones)
+    assert _as_tuples(events) == [(9, "KEY_CAPSLOCK", True)]              # held 8 frames: 0.267 s
+    assert _as_tuples(detector.release_all(frame_time(12))) == [(12, "KEY_CAPSLOCK", False)]
+
+
+def test_release_all_while_a_touch_down_waits_delivers_what_waited_then_releases_everything():
+    """(With an aim of a frame: a seen strike waits as well.)"""
+    detector = PressDetector(LAYOUT, PressConfig(**AIM))
     ones = np.ones(2)
     hidden = np.ones((2, 5))
     hidden[RIGHT, THUMB] = 0.0
@@ -579,7 +633,7 @@ def test_release_all_while_a_touch_down_waits_delivers_what_waited_then_releases
     assert detector.release_all(frame_time(4)) == [KeyEvent("KEY_F", False, frame_time(4))]
     assert detector.held_codes == ()
     # The thumb's touch-down is decided in the next frame; F, struck then, goes out after it.
-    detector = PressDetector(LAYOUT)
+    detector = PressDetector(LAYOUT, PressConfig(**AIM))
     heights, keys = _frame()
     detector.update(frame_time(0), heights, keys, ones, observed=hidden)
     heights[RIGHT, THUMB] = 0.0005
@@ -590,7 +644,7 @@ def test_release_all_while_a_touch_down_waits_delivers_what_waited_then_releases
         KeyEvent("KEY_SPACE", True, frame_time(3)), KeyEvent("KEY_F", True, frame_time(3))]
     # Stopped while F aims and the thumb is undecided: F was struck and seen, so it is typed,
     # then everything is released; the undecided thumb types nothing.
-    detector = PressDetector(LAYOUT)
+    detector = PressDetector(LAYOUT, PressConfig(**AIM))
     heights, keys = _frame()
     detector.update(frame_time(0), heights, keys, ones, observed=hidden)
     heights[RIGHT, THUMB] = heights[LEFT, INDEX] = 0.0005
@@ -728,7 +782,7 @@ def test_a_hidden_fingertip_restarted_onto_the_desk_does_not_press():
     hidden, refit, none = _right_index_hidden_and_restarted()
     frames = [(30.0, none), (0.5, refit), (0.5, none), (0.5, none), (0.5, none)]
     detectors = {}
-    for name, observed, expected in (("hidden", hidden, []), ("seen", np.ones((2, 5)), [(2, "KEY_J", True)])):
+    for name, observed, expected in (("hidden", hidden, []), ("seen", np.ones((2, 5)), [(1, "KEY_J", True)])):
         detector = detectors[name] = PressDetector(LAYOUT)
         events = []
         for k, (index_mm, restarted) in enumerate(frames):
@@ -868,7 +922,7 @@ def test_from_fingertips_through_the_key_plane():
         tips[1, 1] = _layout_points_to_cam(cam2plane, plane2layout, j, height_mm / 1000.0)[0]
         touch = key_plane.touches(tips)
         events += detector.update(frame_time(k), touch.height, touch.key_index, np.ones(2))
-    assert _as_tuples(events) == [(4, "KEY_J", True), (5, "KEY_J", False)]   # aimed: a frame late
+    assert _as_tuples(events) == [(3, "KEY_J", True), (5, "KEY_J", False)]
 
 
 # -- the regeneration helper (never overwrites silently) ------------------------------------------

@@ -4,7 +4,8 @@ One small state machine per finger (hand 0 = left, 1 = right; fingers 0..4 = thu
 
     IDLE ──(below down_height_m, a strike, hand confident, hand not resting, not within
             debounce_s of this finger's last press, over a key, the first of its hand within
-            sympathy_window_s)──▶ AIM
+            sympathy_window_s)──▶ DOWN                                              [key-down]
+         └─(the same, with aim_s > 0)──▶ AIM
          └─(the same, while rest_fingers fingers of the hand are near the desk)──▶ PENDING
     AIM ──(aim_s later, on the key it rests on then | lifted sooner)──▶ DOWN          [key-down]
     PENDING ──(the others leave | rest_window_s passes | it lifts)──▶ DOWN           [key-down]
@@ -16,6 +17,7 @@ One small state machine per finger (hand 0 = left, 1 = right; fingers 0..4 = thu
     DOWN ──(above up_height_m | untracked > lost_grace_s | confidence low |
             the whole hand comes to rest, for a key that is not a modifier)──▶ IDLE/BLOCKED [key-up]
     BLOCKED ──(seen above up_height_m)──▶ IDLE
+    (A lock key's key-down waits until it has been held lock_hold_s; lifted sooner, nothing.)
 
 - Hysteresis: a finger goes down below `down_height_m` and comes up only above `up_height_m`, so
   noise around either threshold cannot chatter. A BLOCKED finger (one that arrived slowly, rested,
@@ -27,10 +29,10 @@ One small state machine per finger (hand 0 = left, 1 = right; fingers 0..4 = thu
   down, or hovering in the hysteresis band with noise, fails one of the two.
 - A touch-down is seen in the first frame the fingertip is below `down_height_m`, even if it is
   already at the desk then (at 30 fps a strike is often above the threshold in one frame and on
-  the desk in the next). Its key-down waits `aim_s` (one frame) and takes the key under the
-  fingertip then (AIM): in the touch-down frame a fast finger is still sliding onto its key and
-  the tracked fingertip lags it. A tap lifted sooner goes out with its touch-down's key. With
-  real typists' holds of 65-100 ms there are 2-3 frames of contact, so the aim costs one frame.
+  the desk in the next). Its key-down goes out then, on the key under the fingertip. With
+  `aim_s` > 0 it waits that long and takes the key under the fingertip then (AIM), for a fitter
+  whose fingertip lags a finger sliding onto its key; a tap lifted sooner goes out with its
+  touch-down's key.
 - One strike per hand at a time: a neighbour dragged down with a striking finger reaches the
   desk in the same frame or the next; of one hand's strikes within `sympathy_window_s` only the
   first presses (of one frame's, the seen, then the fastest).
@@ -56,8 +58,13 @@ One small state machine per finger (hand 0 = left, 1 = right; fingers 0..4 = thu
 - Unseen fingertips: where the tracker reports a fingertip hidden (its `observed` below
   `min_observed`: the thumb behind the hand in a camera facing the typist), its height is the
   model's guess and jumps for a frame now and then. Such a touch-down is a press only if the
-  fingertip is still down in the next frame (CONFIRM), on the key it is on then: the same one
-  frame as a seen fingertip's aim, but a CONFIRM that has lifted types nothing.
+  fingertip is still down in the next frame (CONFIRM), on the key it is on then (a hidden
+  fingertip's fit catches up with a strike over a frame or two); a CONFIRM that has lifted
+  types nothing.
+- Lock keys (caps, num and scroll lock) change everything typed after them, so one struck by
+  mistake (a fingertip tracked a few millimetres beside A) costs more than any other wrong key:
+  their key-down waits until the finger has held them `lock_hold_s`, and a strike lifted sooner
+  types nothing.
 - Contact floor: the fitter reads a fingertip on the desk a few millimetres too high or too low,
   by an amount that differs from finger to finger but stays put (the user's finger is longer or
   shorter than the model's). Each finger learns its own: the height it stops at after a fall
@@ -100,6 +107,9 @@ MODIFIER_CODES = frozenset({
     "KEY_LEFTSHIFT", "KEY_RIGHTSHIFT", "KEY_LEFTCTRL", "KEY_RIGHTCTRL",
     "KEY_LEFTALT", "KEY_RIGHTALT", "KEY_LEFTMETA", "KEY_RIGHTMETA",
 })
+# Keys that toggle a state for everything typed after them: they go down only once held
+# (PressConfig.lock_hold_s), since one struck by mistake changes the rest of the text.
+LOCK_CODES = frozenset({"KEY_CAPSLOCK", "KEY_NUMLOCK", "KEY_SCROLLLOCK"})
 
 # Frame clocks are k / fps in floating point; times closer than this are the same instant.
 _TIME_EPS_S = 1e-6
@@ -162,10 +172,18 @@ class PressConfig:
         same hand within it is a neighbour dragged down with the striking finger, not a press
         (0.04 s: the same frame or the next at 30 fps; a typist's fastest successions of two
         keys of one hand take 0.1 s and more). 0 turns it off.
-    aim_s: a seen fingertip's key-down waits this long after its touch-down (one frame at 30 fps)
-        and takes the key the fingertip then rests on: in the touch-down frame a fast finger is
-        still sliding onto its key, and the tracked fingertip lags it. A tap that lifts sooner
-        is pressed with the key of its touch-down. 0: the key-down goes out at touch-down.
+    aim_s: a seen fingertip's key-down waits this long after its touch-down and takes the key
+        the fingertip then rests on (AIM); a tap that lifts sooner is pressed with the key of its
+        touch-down. 0 (the default): the key-down goes out at touch-down, on the key under it.
+        The aim was made for a fitter whose fingertip lagged a strike sliding onto its key; with
+        today's, a seen fingertip's key at touch-down is as often right as a frame later from
+        overhead and more often right from the front, and the aim costs a frame of latency.
+        Replayed on recorded runs at 60 wpm (the typist's hands and sentences; 15 runs per
+        camera): from the front 9 keys of 676 right at touch-down and wrong a frame later, 1 the
+        other way round; overhead 5 and 5 of 373. Front CER 0.035 -> 0.019, 0.027 -> 0.022 and
+        0.038 -> 0.021 (three sets of sentences), overhead 0.129 -> 0.154, 0.121 -> 0.111 and
+        0.267 -> 0.264. An unseen fingertip still takes the key of the frame after (CONFIRM):
+        overhead that was right 239 times of 263, its touch-down's key 226 times.
     warmup_s: a hand that has just come into view (or been found again) types nothing for this
         long, its confidence ramping up (applied by the pipeline, which sees the tracks start):
         the fitter's fingers settle over a new track's first frames.
@@ -174,6 +192,12 @@ class PressConfig:
         doubtful and is catching up with the hand, typically one being lowered from high above
         the desk, and its fingertips overshoot the desk one by one (0.3 s: nine frames at 30 fps;
         on 60 s of the typist's idle hands this was every false press). 0 turns it off.
+    lock_hold_s: a lock key (`LOCK_CODES`: caps, num and scroll lock) goes down only once its
+        finger has held it this long; struck and lifted sooner it types nothing. A strike's
+        contact lasts 2-4 frames (the typist's holds: 65-100 ms), and a fingertip tracked a few
+        millimetres beside A lands on caps lock: overhead, one such strike in 15 sentences turned
+        the rest of one into capitals (CER 0.84). 0.25 s, a deliberate hold (as some keyboards
+        delay caps lock). 0 turns it off.
     lost_grace_s: a held key survives its fingertip being untracked this long (0.05 s: one missed
         frame at 30 fps); it is released at the first frame after.
     min_observed: a fingertip seen less than this (the tracker's 0..1 per finger) is unseen: its
@@ -207,7 +231,8 @@ class PressConfig:
     rest_window_s: float = 0.1
     max_height_jump_m: float = 0.03
     sympathy_window_s: float = 0.04
-    aim_s: float = 0.03
+    aim_s: float = 0.0
+    lock_hold_s: float = 0.25
     lost_grace_s: float = 0.05
     warmup_s: float = 0.5
     regain_s: float = 0.3
@@ -243,7 +268,7 @@ class PressConfig:
             if value < 0 or (value == 0 and f.name not in ("min_dwell_s", "debounce_s", "min_confidence",
                                                             "min_down_velocity_mps", "lost_grace_s",
                                                             "rest_window_s", "warmup_s", "regain_s", "min_observed",
-                                                            "sympathy_window_s", "aim_s", "floor_ref_m",
+                                                            "sympathy_window_s", "aim_s", "lock_hold_s", "floor_ref_m",
                                                             "floor_lower_max_m", "floor_raise_max_m")):
                 raise ValueError(f"{f.name} must be > 0, got {value!r}")
         if self.up_height_m <= self.down_height_m:
@@ -284,6 +309,7 @@ class _Finger:
     def __init__(self, floor_window: int):
         self.phase = Phase.IDLE
         self.code: str | None = None          # the key this finger holds (until its key-up is out)
+        self.unsent = False                   # code is a lock key whose key-down waits (lock_hold_s)
         self.down_t = -math.inf               # when it went down
         self.release_due: float | None = None  # a lift before min_dwell_s: key-up due at this time
         self.pending_code: str | None = None   # the key under a touch-down not yet decided (PENDING)
@@ -460,6 +486,10 @@ class PressDetector:
                 if kind == _GLITCH:
                     continue
                 if finger.phase is Phase.DOWN:
+                    if (finger.unsent and kind == _TRACKED and not lifted[f]
+                            and t - finger.down_t >= cfg.lock_hold_s - _TIME_EPS_S):
+                        finger.unsent = False           # a lock key held long enough: it goes down
+                        downs.append((finger.code, hand, f, t, t))
                     if kind == _LOST:
                         if t - finger.last_t > cfg.lost_grace_s + _TIME_EPS_S:
                             self._release(finger, hand, f, t, ups)
@@ -532,9 +562,10 @@ class PressDetector:
             for f, finger in enumerate(self._fingers[hand]):
                 if finger.phase is Phase.AIM:       # struck and seen: typed, then released
                     self._press(finger, hand, f, float(t), downs)
-                if finger.code is not None:
+                if finger.code is not None and not finger.unsent:
                     ups.append((finger.code, hand, f))
                 finger.code, finger.release_due, finger.pending_code = None, None, None
+                finger.unsent = False
                 finger.phase = Phase.BLOCKED
         self._last_t = max(self._last_t, float(t))
         # The aimed key-downs first (each goes out before its own key-up), then every key-up.
@@ -721,6 +752,9 @@ class PressDetector:
         finger.phase = Phase.DOWN
         finger.code, finger.pending_code = finger.pending_code, None
         finger.down_t = t
+        if finger.code in LOCK_CODES and self.cfg.lock_hold_s > 0:
+            finger.unsent = True            # down once held lock_hold_s (see the DOWN transition)
+            return
         downs.append((finger.code, hand, f, finger.touch_t, finger.touch_frame_t))
 
     def _crossing_time(self, finger: _Finger, t: float) -> float:
@@ -740,6 +774,9 @@ class PressDetector:
     def _release(self, finger: _Finger, hand: int, f: int, t: float, ups: list) -> None:
         """Let go of the finger's key now, or when its minimum dwell is over."""
         if finger.code is None or finger.release_due is not None:
+            return
+        if finger.unsent:                   # a lock key lifted before it went down: nothing
+            finger.code, finger.unsent = None, False
             return
         if t - finger.down_t >= self.cfg.min_dwell_s - _TIME_EPS_S:
             ups.append((finger.code, hand, f))
