@@ -11,7 +11,8 @@ and returns one HandState per hand slot (left, right):
    flat or typing fingers) are each fitted rigidly then fully for a few steps, and the best kept;
 3. confidence from coverage: the fraction of visible model vertices with a measurement within a
    few millimetres, and the fraction of measurements explained by the model; a hand whose
-   confidence stays low for a few frames is declared lost and re-initialised;
+   confidence stays low for a few frames is declared lost and re-initialised (after a few
+   frames' wait if it was lost soon after it was found: a hand the data cannot hold);
 4. the hand's shape, its overall scale and its width (slender or stout), is estimated online over
    the first second of a track (LM only), then frozen and reported.
 """
@@ -62,6 +63,13 @@ class TrackerConfig:
     inlier_m: float = 0.008
     confidence_lost: float = 0.35      # below this for `lost_frames` frames: lost
     lost_frames: int = 3
+    # A track lost within `young_frames` of its initialisation was a hand the data could not
+    # hold (one half out of view, being lifted away): the slot waits this many frames before it
+    # initialises again. Each initialisation costs about 15 frames' fitting; a hand at the edge of
+    # the picture was otherwise initialised and lost over and over (30 s of the typist's idle
+    # hands: 17 initialisations, a quarter of the processing time).
+    young_frames: int = 10
+    reinit_wait_frames: int = 5
     min_points: int = 300              # fewer measurements: no hand
     typing_pose: bool = True           # try a typing (curled) hypothesis at initialisation
     init_prior_weight: float = 3.0     # pull towards the hypothesis' fingers while initialising
@@ -156,7 +164,9 @@ class HandTrack:
         if value != self.model.shape.width:      # (a new model also starts a new pose cache)
             self.model = self.base_model.with_width(value)
 
-    def reset(self) -> None:
+    def reset(self, wait_frames: int = 0) -> None:
+        """Forget the hand; wait_frames: frames to wait before initialising again."""
+        self._wait = wait_frames
         self._retry_turn = 0
         self._K = None
         self.q: np.ndarray | None = None
@@ -177,11 +187,14 @@ class HandTrack:
         if data is None:
             if self.q is not None:
                 st.lost = True
-            self.reset()
+            self.reset(max(self._wait - 1, 0))      # (a wait runs on while the hand is away)
             return st
         self._coverage = None
         self._refit = np.zeros(5, bool)
         if self.q is None:
+            if self._wait > 0:              # (a hand just lost young: see reinit_wait_frames)
+                self._wait -= 1
+                return st
             q, it = self.initialise(data, K)
             st.initialised = True
         else:
@@ -219,7 +232,7 @@ class HandTrack:
         st.iterations = it
         if self.low >= self.cfg.lost_frames:
             st.lost = True
-            self.reset()
+            self.reset(self.cfg.reinit_wait_frames if self.frames <= self.cfg.young_frames else 0)
         st.ms = 1000.0 * (time.perf_counter() - t0)
         return st
 

@@ -329,3 +329,31 @@ def test_a_frame_after_a_fingertip_moved_fast_gets_more_steps():
     assert err < 0.002 and err4 < 0.002
     still, _ = frame_after(lagging, lagging, truth, cfg)
     assert still.iterations == cfg.lm_iterations
+
+
+def test_a_hand_lost_soon_after_it_was_found_waits_before_it_is_initialised_again():
+    """A hand the data cannot hold (half out of view) is lost within frames of its initialisation;
+    the slot then waits reinit_wait_frames before the next (costly) initialisation, instead of
+    initialising every few frames. A hand lost after it was tracked a while is looked for at once."""
+    cfg = TrackerConfig(workers=1, retry_every=0)
+    track = Tracker(cfg, seed=0).tracks["right"]
+    q = placed(track.model, 0.0)
+    data, K = _rendered(track.model, q)
+    inits = []
+
+    def initialise(data, K):                                 # (the search itself is tested elsewhere)
+        inits.append(1)
+        track._residual = 0.0
+        return q.copy(), 0
+
+    track.initialise = initialise
+    track._confidence_from = lambda *coverage: 0.0          # the data does not hold the hand
+    present = [track.update(data, K).present for _ in range(cfg.lost_frames + cfg.reinit_wait_frames + 1)]
+    assert present == [True] * cfg.lost_frames + [False] * cfg.reinit_wait_frames + [True]
+    assert len(inits) == 2
+    track.reset()
+    track.update(data, K)
+    track.frames = cfg.young_frames + 1                      # tracked a while, then lost
+    for _ in range(cfg.lost_frames - 1):
+        track.update(data, K)
+    assert track.update(data, K).present and len(inits) == 4
