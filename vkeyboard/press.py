@@ -147,7 +147,12 @@ class PressConfig:
     debounce_s: least time between two presses of the same finger. 0.08 s lies between a bounce
         (down, up, down in 2 frames = 67 ms) and the fastest double letters (about 100 ms and up).
     min_confidence: no presses from a hand tracked with lower confidence (0..1), and keys held by
-        it are released.
+        it are released. 0.7: a hand found again after it left the view is often fitted badly
+        at first (a resting hand's little finger 50-60 mm up), its confidence crawling up from 0
+        over a second while the fit improves, and a finger that then snaps down reads as a
+        strike. Replayed on recorded runs at 60 wpm (15 sentences per camera) and 13 idle
+        minutes: 0.5 -> 0.7 left every typed key as it was and removed 2 of the 7 idle false
+        presses (both overhead); 0.8 began to lose overhead strikes (CER 0.154 -> 0.170).
     rest_fingers: this many fingers of one hand on the desk at once are the hand resting (4: typing
         puts at most a striking finger, a held shift and a rollover neighbour down at once).
     rest_height_m: "on the desk" for the rest count: below this height (relative to each finger's
@@ -224,7 +229,7 @@ class PressConfig:
     velocity_window_s: float = 0.10
     min_dwell_s: float = 0.03
     debounce_s: float = 0.08
-    min_confidence: float = 0.5
+    min_confidence: float = 0.7
     rest_fingers: int = 4
     rest_near_height_m: float = 0.008
     rest_height_m: float = 0.004
