@@ -65,9 +65,9 @@ class TrackerConfig:
     lost_frames: int = 3
     # A track lost within `young_frames` of its initialisation was a hand the data could not
     # hold (one half out of view, being lifted away): the slot waits this many frames before it
-    # initialises again. Each initialisation costs about 15 frames' fitting; a hand at the edge of
-    # the picture was otherwise initialised and lost over and over (30 s of the typist's idle
-    # hands: 17 initialisations, a quarter of the processing time).
+    # initialises again. Each initialisation costs about half a second of fitting; a hand at the
+    # edge of the picture was otherwise initialised and lost over and over (30 s of the typist's
+    # idle hands: 17 initialisations, a quarter of the processing time).
     young_frames: int = 10
     reinit_wait_frames: int = 5
     min_points: int = 300              # fewer measurements: no hand

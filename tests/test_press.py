@@ -682,6 +682,22 @@ def test_a_wait_keeps_the_frame_order_of_what_waited_behind_it():
         ("KEY_LEFTSHIFT", True), ("KEY_LEFTSHIFT", False), ("KEY_J", True), ("KEY_J", False)]
 
 
+def test_of_one_hands_strikes_in_a_frame_the_fastest_presses_seen_or_not():
+    """Overhead, a striking finger is often hidden under the hand while the neighbour it drags
+    down is seen: the faster fall is the strike, K (after its confirming frame), not J."""
+    detector = PressDetector(LAYOUT)
+    ones = np.ones(2)
+    hidden = np.ones((2, 5))
+    hidden[RIGHT, MIDDLE] = 0.0
+    heights, keys = _frame()
+    heights[RIGHT, INDEX] = 0.012
+    events = detector.update(frame_time(0), heights, keys, ones, observed=hidden)
+    heights[RIGHT, MIDDLE], heights[RIGHT, INDEX] = 0.0005, 0.005     # 0.44 and 0.21 m/s
+    for k in (1, 2):
+        events += detector.update(frame_time(k), heights, keys, ones, observed=hidden)
+    assert _as_tuples(events) == [(2, "KEY_K", True)]
+
+
 def test_a_forgotten_floor_must_be_learnt_again():
     """After forget_floor (the pipeline calls it when a hand's track restarts) a finger that
     reads 9 mm on the desk types nothing until it has struck a few times again."""

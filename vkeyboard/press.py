@@ -35,7 +35,7 @@ One small state machine per finger (hand 0 = left, 1 = right; fingers 0..4 = thu
   touch-down's key.
 - One strike per hand at a time: a neighbour dragged down with a striking finger reaches the
   desk in the same frame or the next; of one hand's strikes within `sympathy_window_s` only the
-  first presses (of one frame's, the seen, then the fastest).
+  first presses (of one frame's, the fastest; if they tie, the one the camera sees).
 - Whole-hand rest: when `rest_fingers` or more fingers of one hand are on the desk (below
   `rest_height_m`) at once, the hand is resting (the home position). Its fingers press nothing,
   fingers already on the desk are BLOCKED, and keys it holds are released at that moment, except
@@ -187,7 +187,7 @@ class PressConfig:
         camera): from the front 9 keys of 676 right at touch-down and wrong a frame later, 1 the
         other way round; overhead 5 and 5 of 373. Front CER 0.035 -> 0.019, 0.027 -> 0.022 and
         0.038 -> 0.021 (three sets of sentences), overhead 0.129 -> 0.154, 0.121 -> 0.111 and
-        0.267 -> 0.264. An unseen fingertip still takes the key of the frame after (CONFIRM):
+        0.159 -> 0.156. An unseen fingertip still takes the key of the frame after (CONFIRM):
         overhead that was right 239 times of 263, its touch-down's key 226 times.
     warmup_s: a hand that has just come into view (or been found again) types nothing for this
         long, its confidence ramping up (applied by the pipeline, which sees the tracks start):
@@ -711,10 +711,15 @@ class PressDetector:
         puts them lower still: they reach the desk in the same frame or the next. One hand
         does not strike two keys within `sympathy_window_s` (the fastest same-hand successions
         of typists are several times that), so of the strikes in that window only the first is
-        a press, and of those in one frame one the camera sees before one it does not (a hidden
-        fingertip's height is the model's guess), one over a key before one beside the keys,
-        then the fastest, then the lowest. heights, seen, on_key: (5,) this hand's fingers.
-        With sympathy_window_s 0 every strike presses.
+        a press, and of those in one frame one over a key before one beside the keys, then the
+        fastest, then the lowest, then one the camera sees. heights, seen, on_key: (5,) this
+        hand's fingers. With sympathy_window_s 0 every strike presses.
+        Whether the camera sees the fingertips decides only ties: overhead it is often the striking
+        finger that is hidden (the strike curls it under the hand) and a dragged neighbour that
+        is seen. Preferring the seen one, replayed on recorded runs at 60 wpm (15 sentences per
+        camera), gave the overhead camera more misses and extra presses (CER 0.156, 0.111 and
+        0.154 on three sets of sentences, against 0.142, 0.109 and 0.154) and changed nothing
+        from the front.
         """
         window = self.cfg.sympathy_window_s
         if window <= 0 or not speeds:
@@ -722,7 +727,7 @@ class PressDetector:
         if any(g.phase in _STRUCK and t - window - _TIME_EPS_S <= g.last_press_t < t - _TIME_EPS_S
                for g in fingers):
             return set()
-        return {max(speeds, key=lambda f: (bool(seen[f]), bool(on_key[f]), speeds[f], -heights[f]))}
+        return {max(speeds, key=lambda f: (bool(on_key[f]), speeds[f], -heights[f], bool(seen[f])))}
 
     def _strike_speed(self, finger: _Finger, t: float, resting: bool) -> float | None:
         """The speed (m/s, downwards) of this touch-down if it is a key press, else None (the
