@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from conftest import fingertips_fitted_here_and_in_a_worker, shared_path
 
-from handfit import HandModel, HandShape
+from handfit import HandModel, HandShape, kernels
 from handfit.fitdata import Background, HandData, Silhouette
 from handfit.lm import LMConfig, LMSolver, scaled
 from handfit.pmf import PMFConfig, PMFSolver
@@ -90,7 +90,6 @@ def test_lm_does_not_shrink_a_hand_it_fits_exactly():
 def test_lm_normal_equations_are_the_dense_sums():
     """The compiled assembly, per vertex over the columns that move it, gives the normal equations
     J^T W J and J^T W d of the dense sums, W_p = a_p I + b_p n_p n_p^T per pair."""
-    from handfit import kernels
     model = HandModel.load("right")
     q = typing_pose(model)
     rng = np.random.default_rng(0)
@@ -117,7 +116,6 @@ def test_lm_normal_equations_are_the_dense_sums():
 def test_lm_damped_step_is_the_linear_solve_or_refuses():
     """The damped step solves (H + diag(d)) x = -g; for a matrix that is not positive definite it
     refuses (the solver then takes numpy's general solve) instead of returning garbage."""
-    from handfit import kernels
     rng = np.random.default_rng(1)
     A = rng.normal(size=(80, 32))
     H, d, g = A.T @ A, rng.random(32) + 0.1, rng.normal(size=32)
