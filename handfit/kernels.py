@@ -621,8 +621,10 @@ def normal_equations(J, row_of, nrm, a_p, b_p, dp, dn, H, g):
         r[v, 0] += a * dp[p, 0] + bd * nx
         r[v, 1] += a * dp[p, 1] + bd * ny
         r[v, 2] += a * dp[p, 2] + bd * nz
-    H[:, :] = 0.0
-    g[:] = 0.0
+    for i in range(n):
+        g[i] = 0.0
+        for j in range(n):
+            H[i, j] = 0.0
     cols = np.empty(n, dtype=np.int64)
     T = np.empty((n, 3))            # W_v J_v, column by column
     for v in range(nv):                     # 2.
