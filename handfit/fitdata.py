@@ -3,7 +3,7 @@
 - `HandData`: the measured points of one hand (camera frame), their surface normals estimated
   from the depth image, and an exact nearest-neighbour index over them.
 - `visible_vertices`: the skin vertices the camera can see at a pose: facing the camera and not
-  hidden behind other parts of the hand (a coarse z-buffer of the projected vertices). Only these
+  hidden behind other parts of the hand (a coarse z-buffer of the skin's triangles). Only these
   can have a measurement; pairing a hidden fingertip with the surface in front of it would pull
   it to the wrong place.
 """
@@ -264,27 +264,37 @@ def _normals_by_neighbours(points: np.ndarray, k: int = 12) -> np.ndarray:
     return n
 
 
-def visible_vertices(V: np.ndarray, N: np.ndarray, K: np.ndarray, cell_px: float = 2.5,
-                     tolerance_m: float = 0.003, min_facing: float = 0.15, with_facing: bool = False):
+def visible_vertices(V: np.ndarray, N: np.ndarray, K: np.ndarray, faces: np.ndarray, cell_px: float = 2.5,
+                     tolerance_m: float = 0.003, min_facing: float = 0.15, max_slope: float = 3.0,
+                     with_facing: bool = False):
     """Indices of the vertices the camera sees.
 
-    V: (n, 3) vertices, camera frame; N: (n, 3) their normals; K: (3, 3).
+    V: (n, 3) vertices, camera frame; N: (n, 3) their normals; K: (3, 3); faces: (f, 3) the
+    skin's triangles (closed, wound outwards).
     1. facing the camera, not at a grazing angle: n . (-x / |x|) > min_facing (camera at the
        origin; grazing surface is where a sensor measures nothing);
-    2. not hidden: within tolerance_m of the nearest facing vertex that projects into the same
-       coarse image cell (cell_px pixels square).
+    2. not hidden: within tolerance_m of the nearest skin in the same coarse image cell (cell_px
+       pixels square; the triangles rasterised at the cells' centres), plus the depth a surface
+       tilted by angle a changes by within a cell (min(tan a, max_slope) times its half diagonal).
+       The vertices alone would not do as the buffer: they lie several pixels apart, so a
+       fingertip curled under its finger showed through the gaps (seen from above, nine in ten
+       hidden vertices passed for visible).
     Returns (k,) int; with_facing: also (n,) n . x and (n,) |x| of every vertex (step 1's terms,
     which the LM solver needs again).
     """
     nx = np.einsum("ij,ij->i", N, V)
     dist = np.linalg.norm(V, axis=1)
-    vis = _visible(V, nx, dist, K, cell_px, tolerance_m, min_facing)
+    seen = np.empty(len(V), dtype=bool)
+    kernels.visible_mask_mesh(np.ascontiguousarray(V, dtype=np.float64), _faces64(faces),
+                              np.ascontiguousarray(nx, dtype=np.float64), np.ascontiguousarray(dist, dtype=np.float64),
+                              float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2]), float(cell_px),
+                              float(tolerance_m), float(min_facing), float(max_slope), seen)
+    vis = np.flatnonzero(seen)
     return (vis, nx, dist) if with_facing else vis
 
 
-def _visible(V, nx, dist, K, cell_px, tolerance_m, min_facing) -> np.ndarray:
-    seen = np.empty(len(V), dtype=bool)
-    kernels.visible_mask(np.ascontiguousarray(V, dtype=np.float64), np.ascontiguousarray(nx, dtype=np.float64),
-                         np.ascontiguousarray(dist, dtype=np.float64), float(K[0, 0]), float(K[1, 1]),
-                         float(K[0, 2]), float(K[1, 2]), float(cell_px), float(tolerance_m), float(min_facing), seen)
-    return np.flatnonzero(seen)
+def _faces64(faces: np.ndarray) -> np.ndarray:
+    """faces as the kernel takes them, (f, 3) contiguous int64 (the model's already are)."""
+    if faces.dtype == np.int64 and faces.flags.c_contiguous:
+        return faces
+    return np.ascontiguousarray(faces, dtype=np.int64)

@@ -312,37 +312,94 @@ def outside_terms(X, fx, fy, cx, cy, has_sil, dist, gu, gv, u0, v0, H, W, has_bg
 
 
 @_jit
-def visible_mask(V, nx, dist, fx, fy, cx, cy, cell_px, tolerance_m, min_facing, out):
+def visible_mask_mesh(V, faces, nx, dist, fx, fy, cx, cy, cell_px, tolerance_m, min_facing, max_slope, out):
     """Which vertices the camera sees: facing it (n . x < -min_facing |x|), in front of it, and
-    within tolerance_m of the nearest such vertex in the same coarse image cell (cell_px pixels).
+    not behind the skin's nearest triangle in their coarse image cell (cell_px pixels square).
+    The buffer is filled by rasterising the triangles at the cells' centres, not by the vertices
+    alone: a surface's vertices lie a few pixels apart, farther than a cell, so a vertex-only
+    buffer has holes through which hidden skin shows (a fingertip curled under its own finger,
+    seen from above).
 
-    V: (n, 3) camera frame; nx: (n,) n . x; dist: (n,) |x|. out: (n,) bool, written.
+    V: (n, 3) camera frame; faces: (f, 3) int64; nx: (n,) n . x; dist: (n,) |x|; max_slope: the
+    cap on tan(viewing angle) in the tolerance a sloped surface gets, since its depth changes
+    within a cell: a vertex is seen when z <= zmin + tolerance_m + min(tan, max_slope) * r,
+    r the cell's half diagonal in metres at the vertex. out: (n,) bool, written.
     """
     n = V.shape[0]
-    cu = np.empty(n, dtype=np.int64)
-    cv = np.empty(n, dtype=np.int64)
-    cu_min = cv_min = np.int64(2 ** 62)
-    cu_max = cv_max = -np.int64(2 ** 62)
+    gu = np.empty(n)
+    gv = np.empty(n)
+    front = np.empty(n, dtype=np.bool_)
+    u_min = v_min = np.inf
+    u_max = v_max = -np.inf
+    inv = 1.0 / cell_px
     for i in range(n):
-        out[i] = nx[i] < -min_facing * dist[i] and V[i, 2] > 1e-3
-        if out[i]:
-            z = V[i, 2]
-            cu[i] = np.int64(np.floor((fx * V[i, 0] / z + cx) / cell_px))
-            cv[i] = np.int64(np.floor((fy * V[i, 1] / z + cy) / cell_px))
-            cu_min, cu_max = min(cu_min, cu[i]), max(cu_max, cu[i])
-            cv_min, cv_max = min(cv_min, cv[i]), max(cv_max, cv[i])
-    if cu_max < cu_min:
+        z = V[i, 2]
+        front[i] = z > 1e-3
+        if front[i]:
+            gu[i] = (fx * V[i, 0] / z + cx) * inv
+            gv[i] = (fy * V[i, 1] / z + cy) * inv
+            u_min, u_max = min(u_min, gu[i]), max(u_max, gu[i])
+            v_min, v_max = min(v_min, gv[i]), max(v_max, gv[i])
+        out[i] = front[i] and nx[i] < -min_facing * dist[i]
+    if u_max < u_min:
         return
-    wid = cu_max - cu_min + 1
-    zmin = np.full(wid * (cv_max - cv_min + 1), np.inf)
+    cu0 = np.int64(np.floor(u_min))
+    cv0 = np.int64(np.floor(v_min))
+    wid = np.int64(np.floor(u_max)) - cu0 + 1
+    hei = np.int64(np.floor(v_max)) - cv0 + 1
+    zmin = np.full(wid * hei, np.inf)
+    # 1. every vertex in its own cell (a triangle smaller than a cell covers no centre)
+    for i in range(n):
+        if front[i]:
+            k = (np.int64(np.floor(gv[i])) - cv0) * wid + np.int64(np.floor(gu[i])) - cu0
+            zmin[k] = min(zmin[k], V[i, 2])
+    # 2. every triangle that faces the camera, at the cell centres it covers, its depth
+    #    interpolated on the image. (The skin is closed and its faces wind outwards, so a face
+    #    turned away is never the nearest surface: projected, it winds the other way, area >= 0.)
+    for f in range(faces.shape[0]):
+        a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
+        if not (front[a] and front[b] and front[c]):
+            continue
+        ua, va, ub, vb, uc, vc = gu[a], gv[a], gu[b], gv[b], gu[c], gv[c]
+        area = (ub - ua) * (vc - va) - (uc - ua) * (vb - va)
+        if area > -1e-12:
+            continue
+        i0 = max(np.int64(np.ceil(min(ua, ub, uc) - 0.5)), cu0)
+        i1 = min(np.int64(np.floor(max(ua, ub, uc) - 0.5)), cu0 + wid - 1)
+        j0 = max(np.int64(np.ceil(min(va, vb, vc) - 0.5)), cv0)
+        j1 = min(np.int64(np.floor(max(va, vb, vc) - 0.5)), cv0 + hei - 1)
+        if i1 < i0 or j1 < j0:
+            continue
+        ia = 1.0 / area
+        # barycentric weights as linear functions of the centre (x, y): w = wx * x + wy * y + w_
+        w0x, w0y = (vb - vc) * ia, (uc - ub) * ia
+        w0_ = (ub * vc - uc * vb) * ia
+        w1x, w1y = (vc - va) * ia, (ua - uc) * ia
+        w1_ = (uc * va - ua * vc) * ia
+        za, zb, zc = V[a, 2], V[b, 2], V[c, 2]
+        for j in range(j0, j1 + 1):
+            y = j + 0.5
+            row = (j - cv0) * wid - cu0
+            for i in range(i0, i1 + 1):
+                x = i + 0.5
+                w0 = w0x * x + w0y * y + w0_
+                w1 = w1x * x + w1y * y + w1_
+                w2 = 1.0 - w0 - w1
+                if w0 >= 0.0 and w1 >= 0.0 and w2 >= 0.0:
+                    zf = w0 * za + w1 * zb + w2 * zc
+                    if zf < zmin[row + i]:
+                        zmin[row + i] = zf
+    # 3. the test, with the slack a sloped surface needs
+    half_diag = 0.7072 * cell_px
     for i in range(n):
         if out[i]:
-            key = (cv[i] - cv_min) * wid + cu[i] - cu_min
-            cu[i] = key
-            zmin[key] = min(zmin[key], V[i, 2])
-    for i in range(n):
-        if out[i]:
-            out[i] = V[i, 2] <= zmin[cu[i]] + tolerance_m
+            k = (np.int64(np.floor(gv[i])) - cv0) * wid + np.int64(np.floor(gu[i])) - cu0
+            cosv = -nx[i] / dist[i]
+            slope = max_slope
+            if cosv > 0.0:
+                slope = min(np.sqrt(max(1.0 - cosv * cosv, 0.0)) / cosv, max_slope)
+            r = half_diag * V[i, 2] / fx
+            out[i] = V[i, 2] <= zmin[k] + tolerance_m + slope * r
 
 
 @_jit

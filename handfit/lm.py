@@ -237,7 +237,7 @@ class LMSolver:
             # vis: not hidden, facing the camera at least a little (grazing included): every
             # measurement has its partner among these. The model->data pairs use the subset that
             # faces the camera clearly (`strict`), since a sensor loses grazing surface.
-            vis, nx, dist = visible_vertices(V, N, K, min_facing=-0.05, with_facing=True)
+            vis, nx, dist = visible_vertices(V, N, K, m.faces, min_facing=-0.05, with_facing=True)
             # (np.take / compress: the same rows as fancy indexing, several times quicker)
             Vv = V.take(vis, axis=0)
             uv = pixels_of(Vv, K)

@@ -67,7 +67,7 @@ class PMFSolver:
         def vis_now(qq):
             V1 = m.vertices(qq)
             V = scale * (V1 - qq[:3]) + qq[:3]
-            return visible_vertices(V, vertex_normals(V1, m.faces), K), V
+            return visible_vertices(V, vertex_normals(V1, m.faces), K, m.faces), V
 
         while done < total:
             # Outer loop: a new stochastic sample set from the camera-facing side.

@@ -300,7 +300,7 @@ class HandTrack:
         m = self.model
         V1 = m.vertices(q)
         V = scaled(V1, q, self.scale)
-        vis = visible_vertices(V, vertex_normals(V1, m.faces), K)
+        vis = visible_vertices(V, vertex_normals(V1, m.faces), K, m.faces)
         if len(vis) < 20:
             return 0.0
         # (only which pairs lie within inlier_m counts: the searches stop there)
@@ -365,7 +365,7 @@ class HandTrack:
         m = self.model if width is None else self.base_model.with_width(width)
         V1 = m._skin(m._posed(q))           # the model's cached skin: read only
         V = scaled(V1, q, scale)
-        vis = visible_vertices(V, vertex_normals(V1, m.faces), K)
+        vis = visible_vertices(V, vertex_normals(V1, m.faces), K, m.faces)
         if len(vis) < 20:
             return float("inf")
         Vv = V.take(vis, axis=0)
@@ -672,7 +672,7 @@ def _warm_up() -> None:
     q = model.with_palm_transform(model.rest_pose(), np.array(
         [[1.0, 0, 0, 0], [0, -1.0, 0, 0.05], [0, 0, -1.0, 0.4], [0, 0, 0, 1.0]]))
     V = model.vertices(q)
-    seen = visible_vertices(V, vertex_normals(V, model.faces), K)
+    seen = visible_vertices(V, vertex_normals(V, model.faces), K, model.faces)
     data = HandData.from_points(V[seen])
     uv = np.rint(pixels_of(data.points, K)).astype(int)
     mask = np.zeros((480, 640), bool)

@@ -6,8 +6,9 @@ import pytest
 from conftest import fingertips_fitted_here_and_in_a_worker, shared_path
 
 from handfit import HandModel, HandShape, kernels
-from handfit.fitdata import Background, HandData, Silhouette
+from handfit.fitdata import Background, HandData, Silhouette, pixels_of, visible_vertices
 from handfit.lm import LMConfig, LMSolver, scaled
+from handfit.mesh import vertex_normals
 from handfit.pmf import PMFConfig, PMFSolver
 from handfit.render import render
 from handfit.sensor import SensorNoise, apply_sensor
@@ -69,13 +70,40 @@ def test_lm_converges_from_a_perturbed_pose(scene):
     assert res.scale == pytest.approx(1.04, abs=0.04)
 
 
+def test_skin_curled_under_a_finger_is_hidden_as_a_full_render_shows_it():
+    """Seen from above, a curled fingertip lies under its own finger. The fitter may pair only
+    the vertices the camera sees: a hidden one paired with the finger in front of it pulls the
+    fingertip up. The coarse buffer of the skin's triangles agrees with a full render (a vertex
+    buffer did not: its gaps showed 9 in 10 hidden vertices)."""
+    model = HandModel.load("right")
+    q = typing_pose(model)
+    q = model.with_palm_transform(model.pose_from(**{f"{f}_{j}": v for f in ("index", "middle", "ring", "little")
+                                                     for j, v in (("mcp_flex", 0.5), ("pip_flex", 1.1), ("dip_flex", 0.7))}),
+                                  model.palm_transform(q))
+    V = model.vertices(q)
+    N = vertex_normals(V, model.faces)
+    seen = np.zeros(len(V), bool)
+    seen[visible_vertices(V, N, K, model.faces)] = True
+    depth = render([(V, model.faces)], K, np.eye(4)).depth
+    u, v = np.rint(pixels_of(V, K)).astype(int).T
+    facing = -np.einsum("ij,ij->i", N, V) / np.linalg.norm(V, axis=1) > 0.15
+    hidden = facing & (V[:, 2] > depth[v, u] + 0.006) & (depth[v, u] > 0)
+    shown = facing & ((V[:, 2] <= depth[v, u] + 0.002) | (depth[v, u] == 0))
+    assert hidden.sum() > 50                          # the pose does hide skin
+    assert np.mean(seen[hidden]) < 0.05
+    assert np.mean(~seen[shown]) < 0.03
+    tips = np.asarray(model.fingertip_index)[1:]       # the long fingers' pads, on the desk side
+    assert not seen[tips].any()
+
+
 def test_lm_does_not_shrink_a_hand_it_fits_exactly():
     """Started at the truth, the scale stays where it is: measurements lie on the facets between
     vertices, and measured against a vertex's tangent plane (or from a vertex, in the middle of
     a large facet) they would pull the surface inwards and shrink the hand (by 2.5 % it was).
-    The more measurements per step against vertices, the more a little shrink remains: 0.65 %
-    with LMConfig's 1000 measurements and 200 vertices (0.3 % with 1000 and 300, 0.0 % with the
-    500 and 300 of before), under a millimetre at the fingertips."""
+    The more measurements per step against vertices, the more a little shrink remains: 1.0 %
+    with LMConfig's 1000 measurements and 200 vertices (0.8 % with 1000 and 300, 0.6 % with 500
+    and 300), under a millimetre at the fingertips. (0.65 % it was while hidden skin passed for
+    visible: see test_skin_curled_under_a_finger_is_hidden_as_a_full_render_shows_it.)"""
     truth = HandModel.load("right", HandShape(scale=0.95, finger_length=(1.0, 1.04, 0.98, 1.02, 1.0)))
     scales = []
     for k, x in enumerate((-0.03, 0.0, 0.03)):
@@ -84,7 +112,7 @@ def test_lm_does_not_shrink_a_hand_it_fits_exactly():
         res = LMSolver(truth).solve(data, qt, K, np.random.default_rng(k), q_prev=qt, iterations=16,
                                     estimate_scale=True)
         scales.append(res.scale)
-    assert np.mean(scales) == pytest.approx(1.0, abs=0.008)
+    assert np.mean(scales) == pytest.approx(1.0, abs=0.012)
 
 
 def test_lm_normal_equations_are_the_dense_sums():

@@ -44,7 +44,7 @@ def full_resolution_error(model, state, hand_obs, depth_filtered: np.ndarray, K:
     pts = back_project(u, v, depth_filtered[v, u].astype(np.float64), K)
     V1 = model.vertices(state.q)
     V = scaled(V1, state.q, state.scale)
-    vis = visible_vertices(V, model.normals(state.q), K)
+    vis = visible_vertices(V, model.normals(state.q), K, model.faces)
     d, _ = cKDTree(pts).query(V[vis])
     return float(np.mean(d))
 
