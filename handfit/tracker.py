@@ -9,6 +9,8 @@ and returns one HandState per hand slot (left, right):
    principal axes of the points give the palm's orientation up to sign, a handful of hypotheses
    (finger direction either way along the long axis, palm facing towards or away from the camera,
    flat or typing fingers) are each fitted rigidly then fully for a few steps, and the best kept;
+   where the application knows which way the hands face (TrackerConfig.fingers_forward and
+   desk_up), only the hypotheses that face that way, and a fit turned round or over is lost;
 3. confidence from coverage: the fraction of visible model vertices with a measurement within a
    few millimetres, and the fraction of measurements explained by the model; a hand whose
    confidence stays low for a few frames is declared lost and re-initialised (after a few
@@ -79,6 +81,20 @@ class TrackerConfig:
     # hidden fingertips curl up frame by frame).
     predict_gain_unseen: float = 0.0
     seen_min: float = 0.5
+    # Which way the hands face, when the application knows it (camera frame; None: any way):
+    # fingers_forward, the direction the fingers point (for a keyboard: along the desk, away
+    # from the typist), and desk_up, the side the back of the hand faces (the desk's normal).
+    # A hand's outline is nearly as long one way as the other and nearly as flat on either
+    # side, so a hand entering the view was often fitted the wrong way round (its fingers on the
+    # wrist's data) or turned over, and tracked so with full confidence: in the typist's idle
+    # minutes, a third of one hand's confident frames. With them, initialisation tries only the
+    # hypotheses that face these ways (within 107 degrees: both, where the points' axis lies
+    # across), and a fit turned more than max_turn_rad from fingers_forward or max_roll_rad
+    # from desk_up is lost at once.
+    fingers_forward: tuple[float, float, float] | None = None
+    desk_up: tuple[float, float, float] | None = None
+    max_turn_rad: float = 1.75         # 100 degrees: its fingers point back at the typist
+    max_roll_rad: float = 1.75         # 100 degrees: its palm faces up
     retry_every: int = 5               # every so many frames one finger is refitted from neutral
     retry_iterations: int = 4
     retry_gain_m: float = 0.0001       # keep the refit if the symmetric error drops this much
@@ -230,7 +246,10 @@ class HandTrack:
         st.finger_refit = self._refit.copy()
         st.residual_m = self._residual
         st.iterations = it
-        if self.low >= self.cfg.lost_frames:
+        turned = self.turned_away(q)
+        if turned:
+            st.confidence = 0.0
+        if self.low >= self.cfg.lost_frames or turned:
             st.lost = True
             self.reset(self.cfg.reinit_wait_frames if self.frames <= self.cfg.young_frames else 0)
         st.ms = 1000.0 * (time.perf_counter() - t0)
@@ -326,8 +345,12 @@ class HandTrack:
                                               for j, v in (("mcp_flex", 0.5), ("pip_flex", 0.7), ("dip_flex", 0.4))},
                                            thumb_tm_abd=0.1, thumb_tm_twist=-0.4, thumb_mcp_flex=0.5))
         rotations = []
-        for y in (long_axis, -long_axis):
-            for z in (normal, -normal):         # back of the hand towards / away from the camera
+        # (cos 107 deg: the axis either way when it lies across the direction)
+        fwd, up = _unit(self.cfg.fingers_forward), _unit(self.cfg.desk_up)
+        ys = [y for y in (long_axis, -long_axis) if fwd is None or float(y @ fwd) > -0.3]
+        zs = [z for z in (normal, -normal) if up is None or float(z @ up) > -0.3]
+        for y in ys:
+            for z in zs:                        # back of the hand towards / away from the camera
                 rotations.append(np.stack([np.cross(y, z), y, z], axis=1))
         out = []
         for R in rotations:
@@ -337,6 +360,16 @@ class HandTrack:
                 q = m.with_palm_transform(qf, T)
                 out.append(self._centre_on(q, data, c))
         return out
+
+    def turned_away(self, q: np.ndarray) -> bool:
+        """Whether pose q faces a way a hand here does not: its fingers (the palm's y axis,
+        wrist to knuckles) more than max_turn_rad from fingers_forward, or the back of the hand
+        (the palm's z axis) more than max_roll_rad from desk_up (False where they are None)."""
+        c = self.cfg
+        palm2cam = self.model.palm_transform(q)
+        fwd, up = _unit(c.fingers_forward), _unit(c.desk_up)
+        return bool((fwd is not None and float(palm2cam[:3, 1] @ fwd) < np.cos(c.max_turn_rad))
+                    or (up is not None and float(palm2cam[:3, 2] @ up) < np.cos(c.max_roll_rad)))
 
     def _centre_on(self, q: np.ndarray, data: HandData, centroid: np.ndarray) -> np.ndarray:
         """Shift q so that the skin the camera can see (inside the image) is centred on the data.
@@ -441,6 +474,24 @@ class HandTrack:
                    + 5 * self.cfg.retry_iterations)
 
 
+def _check_direction(name: str, direction) -> tuple[float, float, float] | None:
+    """A TrackerConfig direction validated and made a unit vector: None, or three finite
+    numbers, not all 0."""
+    if direction is None:
+        return None
+    f = np.asarray(direction, dtype=float)
+    if f.shape != (3,) or not np.all(np.isfinite(f)) or np.linalg.norm(f) < 1e-9:
+        raise ValueError(f"{name} must be None or a direction (x, y, z) in the camera frame, got {direction!r}")
+    return tuple(float(v) for v in f / np.linalg.norm(f))
+
+
+def _unit(direction) -> np.ndarray | None:
+    if direction is None:
+        return None
+    f = np.asarray(direction, dtype=float)
+    return f / np.linalg.norm(f)
+
+
 def _rotation_about(axis: np.ndarray, angle: float) -> np.ndarray:
     """(3, 3) rotation by angle (radians) about the unit vector axis (Rodrigues)."""
     k = np.asarray(axis, dtype=float) / np.linalg.norm(axis)
@@ -459,6 +510,8 @@ class Tracker:
         self.cfg = cfg or TrackerConfig()
         if self.cfg.solver not in ("lm", "pmf"):
             raise ValueError(f"solver must be 'lm' or 'pmf', got {self.cfg.solver!r}")
+        _check_direction("fingers_forward", self.cfg.fingers_forward)
+        _check_direction("desk_up", self.cfg.desk_up)
         models = models or {h: HandModel.load(h) for h in HANDS}
         self._lm_cfg, self._pmf_cfg, self._seed = lm_cfg, pmf_cfg, seed
         self.tracks = {h: HandTrack(h, models[h], self.cfg, lm_cfg, pmf_cfg, np.random.default_rng([seed, k]))
@@ -471,6 +524,19 @@ class Tracker:
             t.reset()
         if self._remote is not None:
             self._remote.reset()
+
+    def set_directions(self, fingers_forward, desk_up) -> None:
+        """Set TrackerConfig.fingers_forward and desk_up ((3,) camera frame, or None) from now
+        on, in the worker process too (the application learns them when it places the keyboard)."""
+        self.cfg = replace(self.cfg, fingers_forward=_check_direction("fingers_forward", fingers_forward),
+                           desk_up=_check_direction("desk_up", desk_up))
+        for t in self.tracks.values():
+            t.cfg = self.cfg
+        if self._remote is not None:
+            try:
+                self._remote.configure(self.cfg)
+            except (OSError, EOFError, RuntimeError) as exc:
+                self._drop_worker(exc)
 
     def close(self) -> None:
         """Stop the worker process, if any (also done when the tracker is collected)."""
@@ -774,6 +840,10 @@ def _track_worker(conn, label: str, side: str, shape: dict, cfg: TrackerConfig, 
             track.reset()
             conn.send(None)
             continue
+        if cmd == "config":                 # a TrackerConfig from now on (set_directions)
+            track.cfg = payload
+            conn.send(None)
+            continue
         if cmd == "frame":                  # the depth is in the shared buffer, the hand follows
             layout, K, background, threshold, key = payload
             try:
@@ -929,6 +999,11 @@ class _RemoteTrack:
         self.conn.send(("reset", None))
         self.conn.recv()
         self.local.reset()
+
+    def configure(self, cfg: TrackerConfig) -> None:
+        self.conn.send(("config", cfg))
+        self.conn.recv()
+        self.local.cfg = cfg
 
     def close(self) -> None:
         self.worker.close()

@@ -107,3 +107,41 @@ def test_eval_rejects_a_file_without_ground_truth(tmp_path, capsys, typed_front)
     write_sequence(bare, seq)
     assert main(["eval", str(bare), "--from-gt", "--json"]) == 2
     assert "needs gt_fingertips" in capsys.readouterr().err
+
+
+def test_the_tracker_knows_which_way_the_typists_hands_face():
+    """From the keyboard's placement, calibrated or found from the resting hands: the fingers
+    along the desk, away from the typist, the back of the hand up (a hand fitted the other way
+    round or turned over is then lost, not typed with)."""
+    from handfit.model import HandModel
+    from vkeyboard.pipeline import Pipeline
+    from vkeyboard.plane import KeyPlane
+
+    lay = Layout.load("us-qwerty")
+
+    def faces_as_the_hands_do(cfg, seq):
+        for h in range(2):
+            palm2cam = HandModel.palm_transform(seq.gt_pose[0, h])
+            assert float(np.array(cfg.fingers_forward) @ palm2cam[:3, 1]) > 0.95
+            assert float(np.array(cfg.desk_up) @ palm2cam[:3, 2]) > 0.95
+
+    for camera in ("front", "top"):
+        seq = VirtualTypist(text="fj", seed=3, camera=camera).to_sequence()
+        kp = KeyPlane.from_ground_truth(seq.gt_plane, seq.gt_layout2cam, lay)
+        pipe = Pipeline(lay, seq.K, background=seq.background_m(), keyplane=kp)
+        try:
+            faces_as_the_hands_do(pipe.tracker.cfg, seq)
+        finally:
+            pipe.tracker.close()
+        # Without a calibration: known once the resting hands have placed the keyboard.
+        pipe = Pipeline(lay, seq.K, background=seq.background_m())
+        try:
+            assert pipe.tracker.cfg.fingers_forward is None and pipe.tracker.cfg.desk_up is None
+            tips, conf = seq.gt_fingertips[0], np.ones(2)
+            for t in (0.0, 0.1, 0.1 + pipe.placement_cfg.placement_s):
+                pipe._try_placement(t, tips, conf)
+            assert pipe.placed
+            faces_as_the_hands_do(pipe.tracker.cfg, seq)
+            assert pipe.tracker.tracks["right"].cfg == pipe.tracker.cfg
+        finally:
+            pipe.tracker.close()

@@ -357,3 +357,96 @@ def test_a_hand_lost_soon_after_it_was_found_waits_before_it_is_initialised_agai
     for _ in range(cfg.lost_frames - 1):
         track.update(data, K)
     assert track.update(data, K).present and len(inits) == 4
+
+
+def _turned(model, q, data, axis):
+    """q with its palm turned half round about its own axis (0: x, across the fingers; 2: z,
+    its normal) through the data's centroid: turned over, or its fingers on the wrist's data."""
+    from handfit.tracker import _rotation_about
+
+    palm2cam = model.palm_transform(q)
+    c = data.points.mean(axis=0)
+    turn = _rotation_about(palm2cam[:3, axis], np.pi)
+    T = np.eye(4)
+    T[:3, :3] = turn @ palm2cam[:3, :3]
+    T[:3, 3] = turn @ (palm2cam[:3, 3] - c) + c
+    return model.with_palm_transform(q, T)
+
+
+FORWARD = (0.0, -1.0, 0.0)      # where `placed` points the fingers (up the image)
+UP = (0.0, 0.0, -1.0)           # ...and the back of the hand (at the camera, away from the desk)
+
+
+def test_knowing_which_way_the_hands_face_initialisation_only_tries_hands_facing_that_way():
+    """A hand's outline is nearly as long one way as the other and nearly as flat on either
+    side: initialised without knowing which way the hands face, a hand entering the view was
+    often fitted the wrong way round or turned over."""
+    any_way = Tracker(TrackerConfig(workers=1), seed=0).tracks["right"]
+    facing = Tracker(TrackerConfig(workers=1, fingers_forward=FORWARD, desk_up=UP), seed=0).tracks["right"]
+    m = facing.model
+    data, K = _rendered(m, placed(m, 0.0))
+    facing._K = any_way._K = K
+
+    def along(q, axis, direction):
+        return float(m.palm_transform(q)[:3, axis] @ np.array(direction))
+
+    before = any_way.hypotheses(data)
+    assert min(along(q, 1, FORWARD) for q in before) < -0.9 and min(along(q, 2, UP) for q in before) < -0.9
+    hyps = facing.hypotheses(data)
+    assert len(hyps) == len(before) // 4
+    assert min(along(q, 1, FORWARD) for q in hyps) > 0.9 and min(along(q, 2, UP) for q in hyps) > 0.9
+    st = facing.update(data, K)
+    assert st.present and not st.lost and along(st.q, 1, FORWARD) > 0.95 and along(st.q, 2, UP) > 0.95
+
+
+def test_a_hand_fitted_the_wrong_way_round_or_turned_over_is_lost_at_once_and_found_again():
+    cfg = TrackerConfig(workers=1, retry_every=0, fingers_forward=FORWARD, desk_up=UP)
+    for axis in (2, 0):                     # turned round, turned over
+        track = Tracker(cfg, seed=0).tracks["right"]
+        m = track.model
+        truth = placed(m, 0.0)
+        data, K = _rendered(m, truth)
+        track.update(data, K)                                   # (a track a while old: no wait)
+        track.frames = cfg.young_frames + 1
+        track.q = track.q_prev = _turned(m, track.q, data, axis)
+        st = track.update(data, K)
+        assert st.lost and st.confidence == 0.0
+        st = track.update(data, K)                              # initialised again, the right way
+        assert st.initialised and not st.lost
+        assert np.max(np.linalg.norm(st.fingertips - m.fingertips(truth), axis=1)) < 0.015
+
+
+def test_the_hands_directions_must_be_directions():
+    import pytest
+
+    for name in ("fingers_forward", "desk_up"):
+        for bad in ((0.0, 0.0, 0.0), (1.0, 2.0), (np.nan, 0.0, 1.0)):
+            with pytest.raises(ValueError, match=f"{name} must be None or a direction"):
+                Tracker(TrackerConfig(workers=1, **{name: bad}))
+    tracker = Tracker(TrackerConfig(workers=1))
+    with pytest.raises(ValueError, match="desk_up must be None or a direction"):
+        tracker.set_directions((0.0, -1.0, 0.0), (0.0, 0.0, 0.0))
+    tracker.set_directions((0.0, -2.0, 0.0), None)                      # (made a unit vector)
+    assert tracker.tracks["left"].cfg.fingers_forward == (0.0, -1.0, 0.0)
+
+
+def test_the_hands_directions_set_later_reach_the_worker_process():
+    """The application learns the directions when it places the keyboard, after the worker
+    has taken the right hand over: set then, the worker's hand is judged by them too."""
+    from vkeyboard.simulate import VirtualTypist
+
+    typist = VirtualTypist(text="fj", seed=1, camera="front")
+    forward = -typist.scene.layout2cam[:3, 1]
+    frames = _two_hand_frames(3)
+    tracker = Tracker(TrackerConfig(workers=2, fingers_forward=tuple(forward)))
+    try:
+        assert tracker.start_worker(frames[0][0].depth_filtered.shape, wait=60.0)
+        for obs, bg in frames[:2]:
+            states = tracker.update(obs, bg)
+        assert tracker._remote is not None                   # the right hand is in the worker
+        assert all(s.present and not s.lost for s in states)
+        tracker.set_directions(tuple(-forward), None)        # now every hand points backwards
+        states = tracker.update(*frames[2])
+        assert [s.lost for s in states] == [True, True]
+    finally:
+        tracker.close()

@@ -65,6 +65,19 @@ def left_hand_on_image_left(keyplane: KeyPlane, K: np.ndarray) -> bool:
     return bool(ub > ua)
 
 
+def hand_directions(keyplane: KeyPlane) -> dict[str, tuple[float, float, float]]:
+    """Which way a typist's hands face, camera frame, unit vectors (TrackerConfig's
+    fingers_forward and desk_up): the fingers along the desk, away from the typist (the
+    layout's -y axis: its rows run from the far edge, y = 0, towards the typist), and the back
+    of the hand up from the desk (the layout's -z axis: its z points into the desk)."""
+    layout2cam = np.asarray(keyplane.layout2cam, float)
+    out = {}
+    for name, axis in (("fingers_forward", 1), ("desk_up", 2)):
+        d = -layout2cam[:3, axis] / np.linalg.norm(layout2cam[:3, axis])
+        out[name] = (float(d[0]), float(d[1]), float(d[2]))
+    return out
+
+
 class Pipeline:
     def __init__(self, layout, K: np.ndarray, background: np.ndarray | None = None,
                  keyplane: KeyPlane | None = None, tracker_cfg: TrackerConfig | None = None,
@@ -82,6 +95,9 @@ class Pipeline:
         if keyplane is not None and preprocess_cfg is None:
             self.preprocess_cfg = replace(self.preprocess_cfg,
                                           left_is_image_left=left_hand_on_image_left(keyplane, self.K))
+        if keyplane is not None and self.tracker_cfg.fingers_forward is None and self.tracker_cfg.desk_up is None:
+            # (a hand fitted the wrong way round or turned over is then lost, not typed with)
+            self.tracker_cfg = replace(self.tracker_cfg, **hand_directions(keyplane))
         self._plane = None
         if keyplane is None and self.background is not None:
             self._plane = plane_from_depth(self.background, self.K, rng=np.random.default_rng(seed))
@@ -151,6 +167,9 @@ class Pipeline:
                 cam2plane = make_cam2plane(self._plane)
                 plane2layout = default_placement(self._plane, cam2plane, self.layout, tips)
                 self.keyplane = KeyPlane(cam2plane, plane2layout, self.layout)
+                if self.tracker_cfg.fingers_forward is None and self.tracker_cfg.desk_up is None:
+                    self.tracker_cfg = replace(self.tracker_cfg, **hand_directions(self.keyplane))
+                    self.tracker.set_directions(self.tracker_cfg.fingers_forward, self.tracker_cfg.desk_up)
         else:
             self._still_since = None
         self._last_tips = tips
