@@ -41,6 +41,8 @@ from .pmf import PMFConfig, PMFSolver
 from .skeleton import DOF_NAMES
 
 HANDS = ("left", "right")
+# The directory holding this handfit package: the worker process imports it from there.
+_PACKAGE_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 log = logging.getLogger("handfit.tracker")
 
 # The pose DOFs of each finger, thumb..little (handfit.skeleton.DOF_NAMES).
@@ -1038,7 +1040,9 @@ class _WorkerProcess:
             args += [str(self.shared.fd), str(self.shared.nbytes), str(self.shared.sil_start)]
             fds.append(self.shared.fd)
         try:
-            self.proc = subprocess.Popen([sys.executable, "-c", code, *args], env=env,
+            # (run from the directory this handfit was imported from: `python -c` looks in its
+            # working directory first, and one with another handfit in it would be used instead)
+            self.proc = subprocess.Popen([sys.executable, "-c", code, *args], env=env, cwd=_PACKAGE_ROOT,
                                          stdin=subprocess.DEVNULL, pass_fds=fds)
         except OSError:
             parent.close()

@@ -450,3 +450,19 @@ def test_the_hands_directions_set_later_reach_the_worker_process():
         assert [s.lost for s in states] == [True, True]
     finally:
         tracker.close()
+
+
+def test_the_worker_process_imports_the_same_handfit_as_this_one(tmp_path, monkeypatch):
+    """Started from a directory that holds another handfit, the worker still runs this one."""
+    from handfit.tracker import _WorkerProcess
+
+    fake = tmp_path / "handfit"
+    fake.mkdir()
+    (fake / "__init__.py").write_text("raise ImportError('the wrong handfit')\n")
+    (fake / "tracker.py").write_text("raise ImportError('the wrong handfit')\n")
+    monkeypatch.chdir(tmp_path)
+    worker = _WorkerProcess((48, 64))
+    try:
+        assert worker.poll_ready(60.0)
+    finally:
+        worker.close()
