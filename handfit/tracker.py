@@ -10,7 +10,7 @@ and returns one HandState per hand slot (left, right):
    (finger direction either way along the long axis, palm facing towards or away from the camera,
    flat or typing fingers) are each fitted rigidly then fully for a few steps, and the best kept;
    where the application knows which way the hands face (TrackerConfig.fingers_forward and
-   desk_up), only the hypotheses that face that way, and a fit turned round or over is lost;
+   desk_up), the best of the fits that face that way, and a fit turned round or over is lost;
 3. confidence from coverage: the fraction of visible model vertices with a measurement within a
    few millimetres, and the fraction of measurements explained by the model; a hand whose
    confidence stays low for a few frames is declared lost and re-initialised (after a few
@@ -89,10 +89,9 @@ class TrackerConfig:
     # A hand's outline is nearly as long one way as the other and nearly as flat on either
     # side, so a hand entering the view was often fitted the wrong way round (its fingers on the
     # wrist's data) or turned over, and tracked so with full confidence: in the typist's idle
-    # minutes, a third of one hand's confident frames. With them, initialisation tries only the
-    # hypotheses that face these ways (within 107 degrees: both, where the points' axis lies
-    # across), and a fit turned more than max_turn_rad from fingers_forward or max_roll_rad
-    # from desk_up is lost at once.
+    # minutes, a third of one hand's confident frames. With them, initialisation keeps the best
+    # of the hypotheses' fits that face these ways, and a fit turned more than max_turn_rad from
+    # fingers_forward or max_roll_rad from desk_up is lost at once.
     fingers_forward: tuple[float, float, float] | None = None
     desk_up: tuple[float, float, float] | None = None
     max_turn_rad: float = 1.75         # 100 degrees: its fingers point back at the typist
@@ -347,12 +346,8 @@ class HandTrack:
                                               for j, v in (("mcp_flex", 0.5), ("pip_flex", 0.7), ("dip_flex", 0.4))},
                                            thumb_tm_abd=0.1, thumb_tm_twist=-0.4, thumb_mcp_flex=0.5))
         rotations = []
-        # (cos 107 deg: the axis either way when it lies across the direction)
-        fwd, up = _unit(self.cfg.fingers_forward), _unit(self.cfg.desk_up)
-        ys = [y for y in (long_axis, -long_axis) if fwd is None or float(y @ fwd) > -0.3]
-        zs = [z for z in (normal, -normal) if up is None or float(z @ up) > -0.3]
-        for y in ys:
-            for z in zs:                        # back of the hand towards / away from the camera
+        for y in (long_axis, -long_axis):
+            for z in (normal, -normal):         # back of the hand towards / away from the camera
                 rotations.append(np.stack([np.cross(y, z), y, z], axis=1))
         out = []
         for R in rotations:
@@ -451,16 +446,21 @@ class HandTrack:
         return (1 + len(self.cfg.init_palm_turns)) * (1 + len(self.cfg.init_palm_shifts)) - 1
 
     def initialise(self, data: HandData, K: np.ndarray):
-        """Fit every hypothesis briefly, keep the best by the symmetric error, refine it."""
-        best, best_score = None, np.inf
+        """Fit every hypothesis briefly, keep the best by the symmetric error (of the fits that
+        face the way the hands do, where TrackerConfig says which), refine it."""
+        best, best_key = None, None
         hyps = self.hypotheses(data)
         for q0 in hyps:
             r = self.lm.solve(data, q0, K, self.rng, scale=self.scale, width=self.width, q_prev=q0,
                               iterations=self.cfg.init_iterations, rigid_first=3,
                               prior_weight=self.cfg.init_prior_weight)
             score = self.chamfer(r.q, self.scale, data, K)
-            if score < best_score:
-                best, best_score = r, score
+            # A fit facing a way the hands do not comes last (all hypotheses are still fitted:
+            # one started the wrong way may turn into the right fit, and the tracks of typing
+            # hands stay what they were without the directions).
+            key = (self.turned_away(r.q), score)
+            if best is None or key < best_key:
+                best, best_key = r, key
         if self.cfg.solver == "pmf":
             return self._fit(data, best.q, K, None)
         r = self.lm.solve(data, best.q, K, self.rng, scale=self.scale, width=self.width, estimate_scale=True,

@@ -377,26 +377,32 @@ FORWARD = (0.0, -1.0, 0.0)      # where `placed` points the fingers (up the imag
 UP = (0.0, 0.0, -1.0)           # ...and the back of the hand (at the camera, away from the desk)
 
 
-def test_knowing_which_way_the_hands_face_initialisation_only_tries_hands_facing_that_way():
+def test_knowing_which_way_the_hands_face_initialisation_keeps_a_fit_facing_that_way():
     """A hand's outline is nearly as long one way as the other and nearly as flat on either
-    side: initialised without knowing which way the hands face, a hand entering the view was
-    often fitted the wrong way round or turned over."""
-    any_way = Tracker(TrackerConfig(workers=1), seed=0).tracks["right"]
-    facing = Tracker(TrackerConfig(workers=1, fingers_forward=FORWARD, desk_up=UP), seed=0).tracks["right"]
-    m = facing.model
-    data, K = _rendered(m, placed(m, 0.0))
-    facing._K = any_way._K = K
+    side: a fit the wrong way round or turned over can explain the data as well as the right
+    one (here made to explain it better), and without the directions it was kept."""
+    m = HandModel.load("right")
+    truth = placed(m, 0.0)
+    data, K = _rendered(m, truth)
+    forward, up = np.array(FORWARD), np.array(UP)
 
-    def along(q, axis, direction):
-        return float(m.palm_transform(q)[:3, axis] @ np.array(direction))
+    def facing(q):
+        palm2cam = m.palm_transform(q)
+        return float(palm2cam[:3, 1] @ forward) > 0.0 and float(palm2cam[:3, 2] @ up) > 0.0
 
-    before = any_way.hypotheses(data)
-    assert min(along(q, 1, FORWARD) for q in before) < -0.9 and min(along(q, 2, UP) for q in before) < -0.9
-    hyps = facing.hypotheses(data)
-    assert len(hyps) == len(before) // 4
-    assert min(along(q, 1, FORWARD) for q in hyps) > 0.9 and min(along(q, 2, UP) for q in hyps) > 0.9
-    st = facing.update(data, K)
-    assert st.present and not st.lost and along(st.q, 1, FORWARD) > 0.95 and along(st.q, 2, UP) > 0.95
+    def initialised(cfg):
+        track = Tracker(cfg, seed=0).tracks["right"]
+        plain = track.chamfer
+        # (the wrong ways score 5 mm better than they do)
+        track.chamfer = lambda q, *a, **k: plain(q, *a, **k) - (0.0 if facing(q) else 0.005)
+        st = track.update(data, K)
+        return st, track
+
+    st, track = initialised(TrackerConfig(workers=1, retry_every=0))
+    assert st.present and not facing(st.q)
+    st, track = initialised(TrackerConfig(workers=1, retry_every=0, fingers_forward=FORWARD, desk_up=UP))
+    assert st.present and not st.lost and facing(st.q)
+    assert np.max(np.linalg.norm(st.fingertips - m.fingertips(truth), axis=1)) < 0.015
 
 
 def test_a_hand_fitted_the_wrong_way_round_or_turned_over_is_lost_at_once_and_found_again():
