@@ -95,7 +95,7 @@ class TrackerConfig:
     fingers_forward: tuple[float, float, float] | None = None
     desk_up: tuple[float, float, float] | None = None
     max_turn_rad: float = 1.75         # 100 degrees: its fingers point back at the typist
-    max_roll_rad: float = 1.75         # 100 degrees: its palm faces up
+    max_roll_rad: float = 1.2          # 69 degrees: its back faces the typist or the wall, not up
     retry_every: int = 5               # every so many frames one finger is refitted from neutral
     retry_iterations: int = 4
     retry_gain_m: float = 0.0001       # keep the refit if the symmetric error drops this much

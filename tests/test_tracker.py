@@ -359,14 +359,15 @@ def test_a_hand_lost_soon_after_it_was_found_waits_before_it_is_initialised_agai
     assert track.update(data, K).present and len(inits) == 4
 
 
-def _turned(model, q, data, axis):
-    """q with its palm turned half round about its own axis (0: x, across the fingers; 2: z,
-    its normal) through the data's centroid: turned over, or its fingers on the wrist's data."""
+def _turned(model, q, data, axis, angle=np.pi):
+    """q with its palm turned by angle about its own axis (0: x, across the fingers; 2: z, its
+    normal) through the data's centroid: turned over or pitched up, or its fingers on the
+    wrist's data."""
     from handfit.tracker import _rotation_about
 
     palm2cam = model.palm_transform(q)
     c = data.points.mean(axis=0)
-    turn = _rotation_about(palm2cam[:3, axis], np.pi)
+    turn = _rotation_about(palm2cam[:3, axis], angle)
     T = np.eye(4)
     T[:3, :3] = turn @ palm2cam[:3, :3]
     T[:3, 3] = turn @ (palm2cam[:3, 3] - c) + c
@@ -407,14 +408,14 @@ def test_knowing_which_way_the_hands_face_initialisation_keeps_a_fit_facing_that
 
 def test_a_hand_fitted_the_wrong_way_round_or_turned_over_is_lost_at_once_and_found_again():
     cfg = TrackerConfig(workers=1, retry_every=0, fingers_forward=FORWARD, desk_up=UP)
-    for axis in (2, 0):                     # turned round, turned over
+    for axis, angle in ((2, np.pi), (0, np.pi)):       # turned round, turned over
         track = Tracker(cfg, seed=0).tracks["right"]
         m = track.model
         truth = placed(m, 0.0)
         data, K = _rendered(m, truth)
         track.update(data, K)                                   # (a track a while old: no wait)
         track.frames = cfg.young_frames + 1
-        track.q = track.q_prev = _turned(m, track.q, data, axis)
+        track.q = track.q_prev = _turned(m, track.q, data, axis, angle)
         st = track.update(data, K)
         assert st.lost and st.confidence == 0.0
         st = track.update(data, K)                              # initialised again, the right way
@@ -472,3 +473,18 @@ def test_the_worker_process_imports_the_same_handfit_as_this_one(tmp_path, monke
         assert worker.poll_ready(60.0)
     finally:
         worker.close()
+
+
+def test_a_hand_pitched_far_up_from_the_desk_faces_the_wrong_way():
+    """A typing hand's back faces up, give or take the roll and pitch of a real hand; fitted
+    with its back to the typist (pitched up 75 degrees, in an idle minute its thumb then came
+    down as a strike) it does not."""
+    track = Tracker(TrackerConfig(workers=1, fingers_forward=FORWARD, desk_up=UP), seed=0).tracks["right"]
+    m = track.model
+    q = placed(m, 0.0)
+    data, _ = _rendered(m, q)
+    assert not track.turned_away(q)
+    assert not track.turned_away(_turned(m, q, data, 0, np.deg2rad(45.0)))
+    assert not track.turned_away(_turned(m, q, data, 1, np.deg2rad(45.0)))       # rolled
+    assert track.turned_away(_turned(m, q, data, 0, np.deg2rad(75.0)))
+    assert track.turned_away(_turned(m, q, data, 1, np.deg2rad(75.0)))
