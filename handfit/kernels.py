@@ -349,9 +349,11 @@ def visible_mask_mesh(V, faces, nx, dist, fx, fy, cx, cy, cell_px, tolerance_m, 
     hei = np.int64(np.floor(v_max)) - cv0 + 1
     zmin = np.full(wid * hei, np.inf)
     # 1. every vertex in its own cell (a triangle smaller than a cell covers no centre)
+    cell = np.empty(n, dtype=np.int64)
     for i in range(n):
         if front[i]:
             k = (np.int64(np.floor(gv[i])) - cv0) * wid + np.int64(np.floor(gu[i])) - cu0
+            cell[i] = k
             zmin[k] = min(zmin[k], V[i, 2])
     # 2. every triangle that faces the camera, at the cell centres it covers, its depth
     #    interpolated on the image. (The skin is closed and its faces wind outwards, so a face
@@ -393,13 +395,12 @@ def visible_mask_mesh(V, faces, nx, dist, fx, fy, cx, cy, cell_px, tolerance_m, 
     half_diag = 0.7072 * cell_px
     for i in range(n):
         if out[i]:
-            k = (np.int64(np.floor(gv[i])) - cv0) * wid + np.int64(np.floor(gu[i])) - cu0
             cosv = -nx[i] / dist[i]
             slope = max_slope
             if cosv > 0.0:
                 slope = min(np.sqrt(max(1.0 - cosv * cosv, 0.0)) / cosv, max_slope)
             r = half_diag * V[i, 2] / fx
-            out[i] = V[i, 2] <= zmin[k] + tolerance_m + slope * r
+            out[i] = V[i, 2] <= zmin[cell[i]] + tolerance_m + slope * r
 
 
 @_jit

@@ -362,11 +362,12 @@ class HandTrack:
         """Whether pose q faces a way a hand here does not: its fingers (the palm's y axis,
         wrist to knuckles) more than max_turn_rad from fingers_forward, or the back of the hand
         (the palm's z axis) more than max_roll_rad from desk_up (False where they are None)."""
-        c = self.cfg
+        c = self.cfg                      # (its directions unit vectors: see Tracker)
+        if c.fingers_forward is None and c.desk_up is None:
+            return False
         palm2cam = self.model.palm_transform(q)
-        fwd, up = _unit(c.fingers_forward), _unit(c.desk_up)
-        return bool((fwd is not None and float(palm2cam[:3, 1] @ fwd) < np.cos(c.max_turn_rad))
-                    or (up is not None and float(palm2cam[:3, 2] @ up) < np.cos(c.max_roll_rad)))
+        return bool((c.fingers_forward is not None and float(palm2cam[:3, 1] @ c.fingers_forward) < np.cos(c.max_turn_rad))
+                    or (c.desk_up is not None and float(palm2cam[:3, 2] @ c.desk_up) < np.cos(c.max_roll_rad)))
 
     def _centre_on(self, q: np.ndarray, data: HandData, centroid: np.ndarray) -> np.ndarray:
         """Shift q so that the skin the camera can see (inside the image) is centred on the data.
@@ -487,13 +488,6 @@ def _check_direction(name: str, direction) -> tuple[float, float, float] | None:
     return tuple(float(v) for v in f / np.linalg.norm(f))
 
 
-def _unit(direction) -> np.ndarray | None:
-    if direction is None:
-        return None
-    f = np.asarray(direction, dtype=float)
-    return f / np.linalg.norm(f)
-
-
 def _rotation_about(axis: np.ndarray, angle: float) -> np.ndarray:
     """(3, 3) rotation by angle (radians) about the unit vector axis (Rodrigues)."""
     k = np.asarray(axis, dtype=float) / np.linalg.norm(axis)
@@ -512,8 +506,9 @@ class Tracker:
         self.cfg = cfg or TrackerConfig()
         if self.cfg.solver not in ("lm", "pmf"):
             raise ValueError(f"solver must be 'lm' or 'pmf', got {self.cfg.solver!r}")
-        _check_direction("fingers_forward", self.cfg.fingers_forward)
-        _check_direction("desk_up", self.cfg.desk_up)
+        # (unit vectors from here on: the tracks compare them with the palm's axes every frame)
+        self.cfg = replace(self.cfg, fingers_forward=_check_direction("fingers_forward", self.cfg.fingers_forward),
+                           desk_up=_check_direction("desk_up", self.cfg.desk_up))
         models = models or {h: HandModel.load(h) for h in HANDS}
         self._lm_cfg, self._pmf_cfg, self._seed = lm_cfg, pmf_cfg, seed
         self.tracks = {h: HandTrack(h, models[h], self.cfg, lm_cfg, pmf_cfg, np.random.default_rng([seed, k]))

@@ -7,7 +7,7 @@ alone (`vkeyboard fit-frame`).
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
@@ -68,13 +68,12 @@ def fit_sequence(seq, solver: str = "lm", *, max_frames: int | None = None, seed
     if seq.gt_plane is not None and seq.gt_layout2cam is not None and seq.layout:
         # The file knows where the keyboard is, hence on which side of the image the left hand is.
         from .layout import Layout
-        from .pipeline import hand_directions, left_hand_on_image_left
+        from .pipeline import facing_the_keyboard, left_hand_on_image_left
         from .plane import KeyPlane
 
         kp = KeyPlane.from_ground_truth(seq.gt_plane, seq.gt_layout2cam, Layout.load(seq.layout))
         pre_cfg = PreprocessConfig(left_is_image_left=left_hand_on_image_left(kp, np.asarray(seq.K, float)))
-        if cfg.fingers_forward is None and cfg.desk_up is None:     # ...and which way the hands face
-            cfg = replace(cfg, **hand_directions(kp))
+        cfg = facing_the_keyboard(cfg, kp)       # ...and which way the hands face
     pre = Preprocessor(pre_cfg)
     tracker = Tracker(cfg, seed=seed)
     # (the second hand's worker process started and ready first: the frames' times are then the

@@ -78,6 +78,13 @@ def hand_directions(keyplane: KeyPlane) -> dict[str, tuple[float, float, float]]
     return out
 
 
+def facing_the_keyboard(cfg: TrackerConfig, keyplane: KeyPlane) -> TrackerConfig:
+    """cfg with the hands' directions of `hand_directions`, unless it has directions already."""
+    if cfg.fingers_forward is not None or cfg.desk_up is not None:
+        return cfg
+    return replace(cfg, **hand_directions(keyplane))
+
+
 class Pipeline:
     def __init__(self, layout, K: np.ndarray, background: np.ndarray | None = None,
                  keyplane: KeyPlane | None = None, tracker_cfg: TrackerConfig | None = None,
@@ -95,9 +102,9 @@ class Pipeline:
         if keyplane is not None and preprocess_cfg is None:
             self.preprocess_cfg = replace(self.preprocess_cfg,
                                           left_is_image_left=left_hand_on_image_left(keyplane, self.K))
-        if keyplane is not None and self.tracker_cfg.fingers_forward is None and self.tracker_cfg.desk_up is None:
+        if keyplane is not None:
             # (a hand fitted the wrong way round or turned over is then lost, not typed with)
-            self.tracker_cfg = replace(self.tracker_cfg, **hand_directions(keyplane))
+            self.tracker_cfg = facing_the_keyboard(self.tracker_cfg, keyplane)
         self._plane = None
         if keyplane is None and self.background is not None:
             self._plane = plane_from_depth(self.background, self.K, rng=np.random.default_rng(seed))
@@ -167,9 +174,10 @@ class Pipeline:
                 cam2plane = make_cam2plane(self._plane)
                 plane2layout = default_placement(self._plane, cam2plane, self.layout, tips)
                 self.keyplane = KeyPlane(cam2plane, plane2layout, self.layout)
-                if self.tracker_cfg.fingers_forward is None and self.tracker_cfg.desk_up is None:
-                    self.tracker_cfg = replace(self.tracker_cfg, **hand_directions(self.keyplane))
-                    self.tracker.set_directions(self.tracker_cfg.fingers_forward, self.tracker_cfg.desk_up)
+                cfg = facing_the_keyboard(self.tracker_cfg, self.keyplane)
+                if cfg is not self.tracker_cfg:
+                    self.tracker_cfg = cfg
+                    self.tracker.set_directions(cfg.fingers_forward, cfg.desk_up)
         else:
             self._still_since = None
         self._last_tips = tips
