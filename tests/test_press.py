@@ -458,12 +458,26 @@ def lowered_hand_teaches_no_floor():
                       "strike to 9 mm afterwards types nothing.", [], config={})
 
 
+def strike_stops_just_above():
+    s = Scene(18)
+    # The fitter holds the striking fingertip 1.3 mm above the down threshold (a strike's
+    # shape: two frames of fast fall, then a frame that stays put); the middle finger's stop
+    # lies above stop_band_m.
+    s.move(RIGHT, INDEX, 3, [24.0, 16.0, 7.8, 7.9, 7.8, 15.0])
+    s.move(RIGHT, MIDDLE, 10, [24.0, 16.0, 9.5, 9.6, 9.5, 15.0])
+    return s.document("strike_stops_just_above", "A strike tracked stopping at 7.8 mm, above "
+                      "down_height_m (6.5 mm) by less than stop_band_m (2 mm): J goes down in the frame "
+                      "that shows the stop, up at the lift; the middle finger's strike-shaped stop at "
+                      "9.5 mm types nothing.", [(6, "KEY_J", "down"), (8, "KEY_J", "up")], config={})
+
+
 SCENARIOS = [single_touch, hold, double_tap, bounce, resting_hand_together, resting_hand_slow,
              rest_after_press, hand_down_staggered, typing_neighbours_near, settle_vs_gentle_strike, typist_like,
              hover, shift_held, caps_lock_struck_by_mistake, caps_lock_held, shift_same_frame, low_confidence, confidence_drop,
              hysteresis, glitch, tracking_lost, no_key, two_thumbs_space, unseen_thumb,
              struck_order_kept, neighbour_dragged_down, aim_slides_onto_its_key, aim_quick_tap,
-             biased_finger_learns_its_floor, hand_floor_borrowed, lowered_hand_teaches_no_floor]
+             biased_finger_learns_its_floor, hand_floor_borrowed, lowered_hand_teaches_no_floor,
+             strike_stops_just_above]
 
 
 # -- golden files ----------------------------------------------------------------------------------

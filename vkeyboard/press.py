@@ -33,6 +33,11 @@ One small state machine per finger (hand 0 = left, 1 = right; fingers 0..4 = thu
   `aim_s` > 0 it waits that long and takes the key under the fingertip then (AIM), for a fitter
   whose fingertip lags a finger sliding onto its key; a tap lifted sooner goes out with its
   touch-down's key.
+- A strike that stops a little above `down_height_m` (less than `stop_band_m`) has touched down
+  too, seen in the frame that shows it stopped: the fitter holds a striking fingertip a few
+  millimetres up now and then. Its stop has the shape the contact floor learns from (a fast fall
+  over two frames, then a frame that stays put; the hand's lowest such fall, not the whole hand
+  lowered).
 - One strike per hand at a time: a neighbour dragged down with a striking finger reaches the
   desk in the same frame or the next; of one hand's strikes within `sympathy_window_s` only the
   first presses (of one frame's, the fastest; if they tie, the one the camera sees).
@@ -177,6 +182,18 @@ class PressConfig:
         same hand within it is a neighbour dragged down with the striking finger, not a press
         (0.04 s: the same frame or the next at 30 fps; a typist's fastest successions of two
         keys of one hand take 0.1 s and more). 0 turns it off.
+    stop_band_m: a strike whose fall stops less than this above down_height_m is a touch-down,
+        in the frame after its bottom (the stop's shape is a floor sample's, see floor_*; of one
+        hand's stops the lowest, and none where the whole hand was lowered). The fitter holds a
+        striking fingertip a few millimetres above the desk now and then, and a contact floor
+        learnt from the finger's deeper strikes then leaves it just above the threshold (from the
+        front: a middle finger tracked 4.4 mm up, its floor -1.4 mm, read 7.7 mm). Fingers that
+        stop without striking (a dragged neighbour, a return to hover) mostly stop higher: the
+        typist's hover is 8 mm and up. 2 mm, replayed on recorded runs at 60 wpm (the typist's
+        hands): front CER 0.018 -> 0.010 and 0.013 -> 0.010 (15 runs, two tracker seeds), and
+        0.019 -> 0.013 on six sentences and hands recorded afterwards and not tuned on; overhead
+        0.128 -> 0.123, 0.133 -> 0.129 and 0.086 -> 0.084; not one press more in 33 recorded idle
+        minutes (3 mm: the same typing figures; 4 mm: one idle false press more). 0 turns it off.
     aim_s: a seen fingertip's key-down waits this long after its touch-down and takes the key
         the fingertip then rests on (AIM); a tap that lifts sooner is pressed with the key of its
         touch-down. 0 (the default): the key-down goes out at touch-down, on the key under it.
@@ -236,6 +253,7 @@ class PressConfig:
     rest_window_s: float = 0.1
     max_height_jump_m: float = 0.03
     sympathy_window_s: float = 0.04
+    stop_band_m: float = 0.002
     aim_s: float = 0.0
     lock_hold_s: float = 0.25
     lost_grace_s: float = 0.05
@@ -273,7 +291,7 @@ class PressConfig:
             if value < 0 or (value == 0 and f.name not in ("min_dwell_s", "debounce_s", "min_confidence",
                                                             "min_down_velocity_mps", "lost_grace_s",
                                                             "rest_window_s", "warmup_s", "regain_s", "min_observed",
-                                                            "sympathy_window_s", "aim_s", "lock_hold_s", "floor_ref_m",
+                                                            "sympathy_window_s", "stop_band_m", "aim_s", "lock_hold_s", "floor_ref_m",
                                                             "floor_lower_max_m", "floor_raise_max_m")):
                 raise ValueError(f"{f.name} must be > 0, got {value!r}")
         if self.up_height_m <= self.down_height_m:
@@ -365,6 +383,8 @@ class PressDetector:
         # Per hand, the floor samples of its index..little fingers (see floor_borrow).
         self._hand_floor = [deque(maxlen=self.cfg.floor_window) for _ in range(N_HANDS)]
         self._resting = [False] * N_HANDS
+        # Per hand, the finger whose strike-shaped fall stopped this frame (see _relative_to_floor).
+        self._stopped: list[int | None] = [None] * N_HANDS
         # Per hand, since when its confidence has been at least min_confidence (inf: it is not
         # now; -inf: it has been since the start).
         self._confident_since = [-math.inf] * N_HANDS
@@ -437,6 +457,11 @@ class PressDetector:
             kinds = [self._observe(fingers[f], t, heights[hand, f], velocities[hand, f], refit[hand, f])
                      for f in range(N_FINGERS)]
             contact = [kinds[f] == _TRACKED and heights[hand, f] < cfg.down_height_m for f in range(N_FINGERS)]
+            # A strike that stopped just above the threshold touched down too (stop_band_m).
+            f = self._stopped[hand]
+            if (f is not None and kinds[f] == _TRACKED and not contact[f] and fingers[f].phase is Phase.IDLE
+                    and heights[hand, f] < cfg.down_height_m + cfg.stop_band_m):
+                contact[f] = True
             lifted = [kinds[f] == _TRACKED and heights[hand, f] > cfg.up_height_m for f in range(N_FINGERS)]
 
             # 3. A doubtful hand, or one confident again for less than regain_s, presses nothing
@@ -591,13 +616,15 @@ class PressDetector:
 
     def _relative_to_floor(self, t: float, heights: np.ndarray, refit: np.ndarray) -> np.ndarray:
         """heights (2, 5) metres relative to each finger's contact floor; learns the floors
-        (refit: (2, 5) bool, fingers whose fall, if any, was the fit's restart, not a strike).
+        (refit: (2, 5) bool, fingers whose fall, if any, was the fit's restart, not a strike),
+        and notes per hand the finger whose strike stopped this frame (`_stopped`).
 
         The shift in force is the one learnt up to the previous frame, so that a frame's own
         height never moves the threshold it is compared with.
         """
         cfg = self.cfg
         out = heights.copy()
+        self._stopped = [None] * N_HANDS
         for hand in range(N_HANDS):
             falls = {}                       # finger -> the height its strike-shaped fall stopped at
             drops = {}                       # finger -> how far it fell over the same two frames
@@ -627,6 +654,7 @@ class PressDetector:
             others = [drops[g] for g in range(1, N_FINGERS) if g != f and g in drops]
             if others and float(np.median(others)) > cfg.floor_hand_drop_max * drops[f]:
                 continue
+            self._stopped[hand] = f
             finger = self._fingers[hand][f]
             finger.floor_samples.append(falls[f])          # the last floor_window are kept
             # The shift changes only in the frame after a strike's bottom: a touch-down it makes
