@@ -825,6 +825,23 @@ def test_a_hidden_fingertip_restarted_onto_the_desk_does_not_press():
     assert _as_tuples(events) == [(7, "KEY_J", True)]
 
 
+def test_a_seen_fingertip_restarted_onto_the_desk_after_sitting_still_does_not_press():
+    """A fit stuck 11 mm above a finger resting on the desk, then restarted onto it, is a
+    correction, not a strike, though the camera sees the fingertip. The same restart of a
+    finger that was moving before it (a strike the fit lagged behind) types."""
+    ones = np.ones(2)
+    _, refit, none = _right_index_hidden_and_restarted()
+    for before_mm, expected in (([11.0, 11.3, 10.9, 11.1], []), ([14.0, 11.0, 13.0, 11.0], [(4, "KEY_J", True)])):
+        detector = PressDetector(LAYOUT)
+        events = []
+        frames = [(h, none) for h in before_mm] + [(0.5, refit), (0.5, none), (0.5, none)]
+        for k, (index_mm, restarted) in enumerate(frames):
+            events += detector.update(frame_time(k), *_with(index_mm), ones, refit=restarted)
+        assert _as_tuples(events) == expected, before_mm
+    with pytest.raises(ValueError, match="refit_still_m"):
+        PressConfig(refit_still_m=-0.001)
+
+
 def test_a_hidden_fingertip_restarted_while_lifted_and_then_tracked_down_presses():
     """A restart that finds a hidden finger lifted (the fit had lagged behind it) is where the
     finger is: tracked down from there in the next frames, it strikes and types."""

@@ -60,6 +60,8 @@ One small state machine per finger (hand 0 = left, 1 = right; fingers 0..4 = thu
   that was doubtful is still catching up with the hand.
 - Tracking glitches: a height that jumps by more than `max_height_jump_m` between two frames is
   ignored for that frame (the fitter snapping to a wrong finger for a frame is not a press).
+  So is the jump of a fit the tracker restarted (`refit`), where the fingertip is hidden or sat
+  still before it (`refit_still_m`): the restart moved the model, not the finger.
 - Unseen fingertips: where the tracker reports a fingertip hidden (its `observed` below
   `min_observed`: the thumb behind the hand in a camera facing the typist), its height is the
   model's guess and jumps for a frame now and then. Such a touch-down is a press only if the
@@ -220,6 +222,14 @@ class PressConfig:
         millimetres beside A lands on caps lock: overhead, one such strike in 15 sentences turned
         the rest of one into capitals (CER 0.84). 0.25 s, a deliberate hold (as some keyboards
         delay caps lock). 0 turns it off.
+    refit_still_m: a seen fingertip whose fit the tracker restarted after it had sat still (its
+        heights of the last velocity_window_s within this range) was not moving: the restart
+        corrected a fit stuck off the finger, and its jump is read like a glitch, as an unseen
+        fingertip's restart always is. A strike the fit lagged behind moves in the frames
+        before its restart. Overhead, a thumb resting on the desk was fitted 11 mm up for a
+        second, then restarted onto the desk: a space in an idle minute. 2 mm, replayed on
+        recorded runs: that false press gone, no typing figure changed in 78 runs at 60 wpm (at
+        4 mm two overhead strikes were lost). 0 turns it off.
     lost_grace_s: a held key survives its fingertip being untracked this long (0.05 s: one missed
         frame at 30 fps); it is released at the first frame after.
     min_observed: a fingertip seen less than this (the tracker's 0..1 per finger) is unseen: its
@@ -256,6 +266,7 @@ class PressConfig:
     stop_band_m: float = 0.002
     aim_s: float = 0.0
     lock_hold_s: float = 0.25
+    refit_still_m: float = 0.002
     lost_grace_s: float = 0.05
     warmup_s: float = 0.5
     regain_s: float = 0.3
@@ -291,7 +302,7 @@ class PressConfig:
             if value < 0 or (value == 0 and f.name not in ("min_dwell_s", "debounce_s", "min_confidence",
                                                             "min_down_velocity_mps", "lost_grace_s",
                                                             "rest_window_s", "warmup_s", "regain_s", "min_observed",
-                                                            "sympathy_window_s", "stop_band_m", "aim_s", "lock_hold_s", "floor_ref_m",
+                                                            "sympathy_window_s", "stop_band_m", "refit_still_m", "aim_s", "lock_hold_s", "floor_ref_m",
                                                             "floor_lower_max_m", "floor_raise_max_m")):
                 raise ValueError(f"{f.name} must be > 0, got {value!r}")
         if self.up_height_m <= self.down_height_m:
@@ -419,7 +430,8 @@ class PressDetector:
         refit: optional (2, 5) bool, fingers whose fit the tracker restarted this frame (None:
             none). An unseen one's change of height since the last frame is the fit's, not a
             motion: it is read like a glitch (no strike from it, and it teaches no contact
-            floor). A seen one's new height is measured, and counts as usual.
+            floor). A seen one's new height is measured, and counts as usual, unless the
+            finger had sat still before it (refit_still_m): then it is read like an unseen one's.
         """
         heights, key_index, confidence, velocities = self._check_inputs(t, heights, key_index,
                                                                         confidence, velocities)
@@ -436,7 +448,8 @@ class PressDetector:
             refit = np.asarray(refit, dtype=bool)
             if refit.shape != (N_HANDS, N_FINGERS):
                 raise ValueError(f"refit must have shape (2, 5) or be None, got {refit.shape}")
-            refit = refit & ~seen
+            # A seen finger's restart counts as a motion only if the finger was moving before it.
+            refit = refit & (~seen | self._sat_still())
         t = float(t)
         self._last_t = t
         cfg = self.cfg
@@ -756,6 +769,19 @@ class PressDetector:
                for g in fingers):
             return set()
         return {max(speeds, key=lambda f: (bool(on_key[f]), speeds[f], -heights[f], bool(seen[f])))}
+
+    def _sat_still(self) -> np.ndarray:
+        """(2, 5) bool: fingers whose tracked heights of the last velocity_window_s (two or more,
+        before this frame's) lie within refit_still_m of each other."""
+        out = np.zeros((N_HANDS, N_FINGERS), bool)
+        if self.cfg.refit_still_m <= 0:
+            return out
+        for hand in range(N_HANDS):
+            for f, finger in enumerate(self._fingers[hand]):
+                if len(finger.history) >= 2:
+                    hs = [hj for _, hj, _ in finger.history]
+                    out[hand, f] = max(hs) - min(hs) < self.cfg.refit_still_m
+        return out
 
     def _strike_speed(self, finger: _Finger, t: float, resting: bool) -> float | None:
         """The speed (m/s, downwards) of this touch-down if it is a key press, else None (the
