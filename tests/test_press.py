@@ -471,13 +471,25 @@ def strike_stops_just_above():
                       "9.5 mm types nothing.", [(6, "KEY_J", "down"), (8, "KEY_J", "up")], config={})
 
 
+
+def neighbour_stops_after_a_strike():
+    s = Scene(14)
+    # The ring strikes L; the little finger, dragged down with it, stops at 7.8 mm two frames
+    # later with a strike's shape: within stop_band_m, but the hand pressed a key 67 ms before.
+    s.move(RIGHT, RING, 3, [24.0, 10.0, 0.5, 0.5, 15.0])
+    s.move(RIGHT, LITTLE, 4, [24.0, 16.0, 7.8, 7.9, 7.8, 15.0])
+    return s.document("neighbour_stops_after_a_strike", "The ring strikes L; the little finger, dragged "
+                      "down, stops 1.3 mm above down_height_m two frames later: no ';' (the hand pressed "
+                      "within stop_quiet_s).", [(5, "KEY_L", "down"), (7, "KEY_L", "up")], config={})
+
+
 SCENARIOS = [single_touch, hold, double_tap, bounce, resting_hand_together, resting_hand_slow,
              rest_after_press, hand_down_staggered, typing_neighbours_near, settle_vs_gentle_strike, typist_like,
              hover, shift_held, caps_lock_struck_by_mistake, caps_lock_held, shift_same_frame, low_confidence, confidence_drop,
              hysteresis, glitch, tracking_lost, no_key, two_thumbs_space, unseen_thumb,
              struck_order_kept, neighbour_dragged_down, aim_slides_onto_its_key, aim_quick_tap,
              biased_finger_learns_its_floor, hand_floor_borrowed, lowered_hand_teaches_no_floor,
-             strike_stops_just_above]
+             strike_stops_just_above, neighbour_stops_after_a_strike]
 
 
 # -- golden files ----------------------------------------------------------------------------------

@@ -37,7 +37,8 @@ One small state machine per finger (hand 0 = left, 1 = right; fingers 0..4 = thu
   too, seen in the frame that shows it stopped: the fitter holds a striking fingertip a few
   millimetres up now and then. Its stop has the shape the contact floor learns from (a fast fall
   over two frames, then a frame that stays put; the hand's lowest such fall, not the whole hand
-  lowered).
+  lowered), and the hand has pressed nothing for `stop_quiet_s` (a neighbour dragged down by a
+  strike stops just after it).
 - One strike per hand at a time: a neighbour dragged down with a striking finger reaches the
   desk in the same frame or the next; of one hand's strikes within `sympathy_window_s` only the
   first presses (of one frame's, the fastest; if they tie, the one the camera sees).
@@ -196,6 +197,10 @@ class PressConfig:
         0.019 -> 0.013 on six sentences and hands recorded afterwards and not tuned on; overhead
         0.128 -> 0.123, 0.133 -> 0.129 and 0.086 -> 0.084; not one press more in 33 recorded idle
         minutes (3 mm: the same typing figures; 4 mm: one idle false press more). 0 turns it off.
+    stop_quiet_s: such a stop is a touch-down only if the hand pressed nothing within this time
+        before it: a neighbour dragged down by a strike stops a frame or three after it, at its
+        hover height, and is tracked a little lower now and then (the demo's sentence typed a
+        ";" so). 0.1 s removed that one and changed no other run (0.15 s lost a strike).
     aim_s: a seen fingertip's key-down waits this long after its touch-down and takes the key
         the fingertip then rests on (AIM); a tap that lifts sooner is pressed with the key of its
         touch-down. 0 (the default): the key-down goes out at touch-down, on the key under it.
@@ -264,6 +269,7 @@ class PressConfig:
     max_height_jump_m: float = 0.03
     sympathy_window_s: float = 0.04
     stop_band_m: float = 0.002
+    stop_quiet_s: float = 0.1
     aim_s: float = 0.0
     lock_hold_s: float = 0.25
     refit_still_m: float = 0.002
@@ -302,7 +308,7 @@ class PressConfig:
             if value < 0 or (value == 0 and f.name not in ("min_dwell_s", "debounce_s", "min_confidence",
                                                             "min_down_velocity_mps", "lost_grace_s",
                                                             "rest_window_s", "warmup_s", "regain_s", "min_observed",
-                                                            "sympathy_window_s", "stop_band_m", "refit_still_m", "aim_s", "lock_hold_s", "floor_ref_m",
+                                                            "sympathy_window_s", "stop_band_m", "stop_quiet_s", "refit_still_m", "aim_s", "lock_hold_s", "floor_ref_m",
                                                             "floor_lower_max_m", "floor_raise_max_m")):
                 raise ValueError(f"{f.name} must be > 0, got {value!r}")
         if self.up_height_m <= self.down_height_m:
@@ -473,7 +479,8 @@ class PressDetector:
             # A strike that stopped just above the threshold touched down too (stop_band_m).
             f = self._stopped[hand]
             if (f is not None and kinds[f] == _TRACKED and not contact[f] and fingers[f].phase is Phase.IDLE
-                    and heights[hand, f] < cfg.down_height_m + cfg.stop_band_m):
+                    and heights[hand, f] < cfg.down_height_m + cfg.stop_band_m
+                    and not any(t - g.last_press_t < cfg.stop_quiet_s - _TIME_EPS_S for g in fingers)):
                 contact[f] = True
             lifted = [kinds[f] == _TRACKED and heights[hand, f] > cfg.up_height_m for f in range(N_FINGERS)]
 
