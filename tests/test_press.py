@@ -483,13 +483,29 @@ def neighbour_stops_after_a_strike():
                       "within stop_quiet_s).", [(5, "KEY_L", "down"), (7, "KEY_L", "up")], config={})
 
 
+
+def borrowed_floor_is_no_motion():
+    s = Scene(34)
+    # The middle finger reads 9 mm on the desk (two strikes, no key); the ring's strike (L) stops
+    # at 9 mm too: the hand's third floor sample, and the fingers without floors of their own
+    # borrow the hand's, 4 mm up, in frame 28. The little finger hovers still at 10 mm (9.8 from
+    # frame 28): read against its new floor it is at 5.8 mm, which is no fall onto the desk.
+    strike = [15.0, 24.0, 16.0, 9.0, 9.5, 9.0, 15.0]
+    s.move(RIGHT, MIDDLE, 3, strike).move(RIGHT, MIDDLE, 13, strike)
+    s.move(RIGHT, RING, 23, [15.0, 24.0, 5.0, 9.0, 9.2, 15.0])
+    s.move(RIGHT, LITTLE, 0, [10.0] * 28 + [9.8] * 6)
+    return s.document("borrowed_floor_is_no_motion", "A finger hovering still while its borrowed contact "
+                      "floor rises 4 mm (another finger's strike completed the hand's samples) does not "
+                      "press: only the ring's L.", [(25, "KEY_L", "down"), (26, "KEY_L", "up")], config={})
+
+
 SCENARIOS = [single_touch, hold, double_tap, bounce, resting_hand_together, resting_hand_slow,
              rest_after_press, hand_down_staggered, typing_neighbours_near, settle_vs_gentle_strike, typist_like,
              hover, shift_held, caps_lock_struck_by_mistake, caps_lock_held, shift_same_frame, low_confidence, confidence_drop,
              hysteresis, glitch, tracking_lost, no_key, two_thumbs_space, unseen_thumb,
              struck_order_kept, neighbour_dragged_down, aim_slides_onto_its_key, aim_quick_tap,
              biased_finger_learns_its_floor, hand_floor_borrowed, lowered_hand_teaches_no_floor,
-             strike_stops_just_above, neighbour_stops_after_a_strike]
+             strike_stops_just_above, neighbour_stops_after_a_strike, borrowed_floor_is_no_motion]
 
 
 # -- golden files ----------------------------------------------------------------------------------

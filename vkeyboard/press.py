@@ -81,8 +81,9 @@ One small state machine per finger (hand 0 = left, 1 = right; fingers 0..4 = thu
   that reads 9 mm on the desk types after its first strikes; one that reads 0 needs a deeper
   touch than a neighbour dragged to 4 mm. Until a finger has samples enough of its own, it
   borrows its hand's: most of the bias is the hand's (a hand larger than the model reads every
-  fingertip high), and a finger's first strikes should not be lost to it. The thumb, shaped
-  and biased differently, keeps to its own. The pipeline forgets a hand's floors when its track
+  fingertip high), and a finger's first strikes should not be lost to it; when the borrowed
+  floor moves (another finger's strike), the finger's recent heights move with it, so that the
+  change reads as no motion. The thumb, shaped and biased differently, keeps to its own. The pipeline forgets a hand's floors when its track
   restarts.
 - Order: while a touch-down waits (AIM, CONFIRM, PENDING), the events of later frames wait behind it
   and go out after it, so that keys leave in the order they were struck.
@@ -364,6 +365,10 @@ class _Finger:
         self.raw: deque[tuple[float, float]] = deque(maxlen=4)
         self.floor_samples: deque[float] = deque(maxlen=floor_window)
         self.floor_shift = 0.0                 # metres subtracted from this finger's heights
+        # A change of floor_shift that the finger's own motion did not cause (it borrowed its
+        # hand's new floor): taken out of its recent heights at the next frame (see
+        # _relative_to_floor), so that it reads as no motion.
+        self.rebase_m = 0.0
 
 
 # Touch-downs being decided: the events of later frames wait behind them (see _deliver).
@@ -649,6 +654,12 @@ class PressDetector:
             falls = {}                       # finger -> the height its strike-shaped fall stopped at
             drops = {}                       # finger -> how far it fell over the same two frames
             for f, finger in enumerate(self._fingers[hand]):
+                if finger.rebase_m:
+                    # Its heights so far read against the floor it has now, as its new ones will.
+                    d = finger.rebase_m
+                    finger.history = deque((tj, hj - d, vj) for tj, hj, vj in finger.history)
+                    finger.last_h -= d
+                    finger.rebase_m = 0.0
                 h = float(heights[hand, f])
                 out[hand, f] = h - finger.floor_shift
                 if not math.isfinite(h) or refit[hand, f]:
@@ -689,6 +700,8 @@ class PressDetector:
                 shift = self._floor_shift(pool)
                 for other in self._fingers[hand][1:]:
                     if len(other.floor_samples) < cfg.floor_samples:
+                        if other is not finger:
+                            other.rebase_m += shift - other.floor_shift
                         other.floor_shift = shift
         return out
 
