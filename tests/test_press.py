@@ -499,13 +499,27 @@ def borrowed_floor_is_no_motion():
                       "press: only the ring's L.", [(25, "KEY_L", "down"), (26, "KEY_L", "up")], config={})
 
 
+
+def splayed_fit_types_nothing():
+    s = Scene(16)
+    # A broken fit: the right little finger 60 mm up while the index strikes (a spread of
+    # 59.5 mm, over max_spread_m); then the little finger back at hover, and the index again.
+    s.move(RIGHT, LITTLE, 0, [60.0] * 7)
+    s.move(RIGHT, INDEX, 3, [24.0, 0.5, 0.5, 15.0])
+    s.move(RIGHT, INDEX, 10, [24.0, 0.5, 0.5, 15.0])
+    return s.document("splayed_fit_types_nothing", "The index strikes while the little finger is tracked "
+                      "60 mm up: no key (a fit that splayed); with the little finger back at hover, the "
+                      "same strike types J.", [(11, "KEY_J", "down"), (13, "KEY_J", "up")], config={})
+
+
 SCENARIOS = [single_touch, hold, double_tap, bounce, resting_hand_together, resting_hand_slow,
              rest_after_press, hand_down_staggered, typing_neighbours_near, settle_vs_gentle_strike, typist_like,
              hover, shift_held, caps_lock_struck_by_mistake, caps_lock_held, shift_same_frame, low_confidence, confidence_drop,
              hysteresis, glitch, tracking_lost, no_key, two_thumbs_space, unseen_thumb,
              struck_order_kept, neighbour_dragged_down, aim_slides_onto_its_key, aim_quick_tap,
              biased_finger_learns_its_floor, hand_floor_borrowed, lowered_hand_teaches_no_floor,
-             strike_stops_just_above, neighbour_stops_after_a_strike, borrowed_floor_is_no_motion]
+             strike_stops_just_above, neighbour_stops_after_a_strike, borrowed_floor_is_no_motion,
+             splayed_fit_types_nothing]
 
 
 # -- golden files ----------------------------------------------------------------------------------

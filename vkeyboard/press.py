@@ -58,7 +58,8 @@ One small state machine per finger (hand 0 = left, 1 = right; fingers 0..4 = thu
   key-up back to the first frame after it.
 - Confidence: no presses from a hand whose tracking confidence is below `min_confidence`, and
   its held keys are released when it drops there. Nor for `regain_s` after it is back: a fit
-  that was doubtful is still catching up with the hand.
+  that was doubtful is still catching up with the hand. Nor strikes from a hand whose fingertips
+  lie more than `max_spread_m` apart in height: no typing hand does that, a broken fit does.
 - Tracking glitches: a height that jumps by more than `max_height_jump_m` between two frames is
   ignored for that frame (the fitter snapping to a wrong finger for a frame is not a press).
   So is the jump of a fit the tracker restarted (`refit`), where the fingertip is hidden or sat
@@ -236,6 +237,14 @@ class PressConfig:
         second, then restarted onto the desk: a space in an idle minute. 2 mm, replayed on
         recorded runs: that false press gone, no typing figure changed in 78 runs at 60 wpm (at
         4 mm two overhead strikes were lost). 0 turns it off.
+    max_spread_m: a hand whose tracked fingertips lie more than this apart in height strikes
+        nothing (keys it holds stay down). A typing hand keeps its five fingertips within a
+        finger's lift of each other: at the virtual typist's presses the spread was 11 mm
+        (median) and 40 mm at most, over 8556 presses of recorded runs at 60 wpm. A fit with
+        fingers 40-70 mm up while another fingertip reads on the desk is broken: four of nine
+        false presses in recorded idle minutes came from such fits (spreads of 57-81 mm), the
+        hand confident all the same (0.7-0.9). 50 mm removed those four and changed no typing
+        run.
     lost_grace_s: a held key survives its fingertip being untracked this long (0.05 s: one missed
         frame at 30 fps); it is released at the first frame after.
     min_observed: a fingertip seen less than this (the tracker's 0..1 per finger) is unseen: its
@@ -274,6 +283,7 @@ class PressConfig:
     aim_s: float = 0.0
     lock_hold_s: float = 0.25
     refit_still_m: float = 0.002
+    max_spread_m: float = 0.05
     lost_grace_s: float = 0.05
     warmup_s: float = 0.5
     regain_s: float = 0.3
@@ -526,11 +536,14 @@ class PressDetector:
                         finger.phase = Phase.BLOCKED
             self._resting[hand] = resting
 
-            # 5. This frame's strikes that press: one finger of a hand at a time (see _pressing).
+            # 5. This frame's strikes that press: one finger of a hand at a time (see _pressing);
+            #    none from a hand whose fingertips lie implausibly far apart in height.
+            tracked = [heights[hand, f] for f in range(N_FINGERS) if kinds[f] == _TRACKED]
+            splayed = len(tracked) >= 2 and max(tracked) - min(tracked) > cfg.max_spread_m
             speeds = {}
             for f in range(N_FINGERS):
                 if fingers[f].phase is Phase.IDLE and kinds[f] == _TRACKED and contact[f]:
-                    speed = self._strike_speed(fingers[f], t, resting)
+                    speed = self._strike_speed(fingers[f], t, resting or splayed)
                     if speed is not None:
                         speeds[f] = speed
             pressing = self._pressing(fingers, t, speeds, heights[hand], seen[hand], key_index[hand] >= 0)
