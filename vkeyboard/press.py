@@ -84,8 +84,8 @@ One small state machine per finger (hand 0 = left, 1 = right; fingers 0..4 = thu
   borrows its hand's: most of the bias is the hand's (a hand larger than the model reads every
   fingertip high), and a finger's first strikes should not be lost to it; when the borrowed
   floor moves (another finger's strike), the finger's recent heights move with it, so that the
-  change reads as no motion. The thumb, shaped and biased differently, keeps to its own. The pipeline forgets a hand's floors when its track
-  restarts.
+  change reads as no motion. The thumb, shaped and biased differently, keeps to its own. The
+  pipeline forgets a hand's floors when its track restarts.
 - Order: while a touch-down waits (AIM, CONFIRM, PENDING), the events of later frames wait behind it
   and go out after it, so that keys leave in the order they were struck.
 - Key codes are counted per key: two fingers on one key (both thumbs on the space bar) give one
@@ -470,7 +470,7 @@ class PressDetector:
             if refit.shape != (N_HANDS, N_FINGERS):
                 raise ValueError(f"refit must have shape (2, 5) or be None, got {refit.shape}")
             # A seen finger's restart counts as a motion only if the finger was moving before it.
-            refit = refit & (~seen | self._sat_still())
+            refit = refit & (~seen | self._sat_still(float(t)))
         t = float(t)
         self._last_t = t
         cfg = self.cfg
@@ -648,6 +648,7 @@ class PressDetector:
             finger.raw.clear()
             finger.floor_samples.clear()
             finger.floor_shift = 0.0
+            finger.rebase_m = 0.0
         self._hand_floor[hand].clear()
 
     # -- the pieces ----------------------------------------------------------------------------
@@ -803,17 +804,18 @@ class PressDetector:
             return set()
         return {max(speeds, key=lambda f: (bool(on_key[f]), speeds[f], -heights[f], bool(seen[f])))}
 
-    def _sat_still(self) -> np.ndarray:
-        """(2, 5) bool: fingers whose tracked heights of the last velocity_window_s (two or more,
-        before this frame's) lie within refit_still_m of each other."""
+    def _sat_still(self, t: float) -> np.ndarray:
+        """(2, 5) bool: fingers whose tracked heights of the velocity_window_s before t (two or
+        more, this frame's not yet among them) lie within refit_still_m of each other."""
+        cfg = self.cfg
         out = np.zeros((N_HANDS, N_FINGERS), bool)
-        if self.cfg.refit_still_m <= 0:
+        if cfg.refit_still_m <= 0:
             return out
         for hand in range(N_HANDS):
             for f, finger in enumerate(self._fingers[hand]):
-                if len(finger.history) >= 2:
-                    hs = [hj for _, hj, _ in finger.history]
-                    out[hand, f] = max(hs) - min(hs) < self.cfg.refit_still_m
+                hs = [hj for tj, hj, _ in finger.history if t - tj <= cfg.velocity_window_s + _TIME_EPS_S]
+                if len(hs) >= 2:
+                    out[hand, f] = max(hs) - min(hs) < cfg.refit_still_m
         return out
 
     def _strike_speed(self, finger: _Finger, t: float, resting: bool) -> float | None:
