@@ -471,7 +471,6 @@ def strike_stops_just_above():
                       "9.5 mm types nothing.", [(6, "KEY_J", "down"), (8, "KEY_J", "up")], config={})
 
 
-
 def neighbour_stops_after_a_strike():
     s = Scene(14)
     # The ring strikes L; the little finger, dragged down with it, stops at 7.8 mm two frames
@@ -481,7 +480,6 @@ def neighbour_stops_after_a_strike():
     return s.document("neighbour_stops_after_a_strike", "The ring strikes L; the little finger, dragged "
                       "down, stops 1.3 mm above down_height_m two frames later: no ';' (the hand pressed "
                       "within stop_quiet_s).", [(5, "KEY_L", "down"), (7, "KEY_L", "up")], config={})
-
 
 
 def borrowed_floor_is_no_motion():
@@ -497,7 +495,6 @@ def borrowed_floor_is_no_motion():
     return s.document("borrowed_floor_is_no_motion", "A finger hovering still while its borrowed contact "
                       "floor rises 4 mm (another finger's strike completed the hand's samples) does not "
                       "press: only the ring's L.", [(25, "KEY_L", "down"), (26, "KEY_L", "up")], config={})
-
 
 
 def splayed_fit_types_nothing():
