@@ -415,8 +415,6 @@ class PressDetector:
         # Per hand, the floor samples of its index..little fingers (see floor_borrow).
         self._hand_floor = [deque(maxlen=self.cfg.floor_window) for _ in range(N_HANDS)]
         self._resting = [False] * N_HANDS
-        # Per hand, the finger whose strike-shaped fall stopped this frame (see _relative_to_floor).
-        self._stopped: list[int | None] = [None] * N_HANDS
         # Per hand, since when its confidence has been at least min_confidence (inf: it is not
         # now; -inf: it has been since the start).
         self._confident_since = [-math.inf] * N_HANDS
@@ -469,12 +467,14 @@ class PressDetector:
             refit = np.asarray(refit, dtype=bool)
             if refit.shape != (N_HANDS, N_FINGERS):
                 raise ValueError(f"refit must have shape (2, 5) or be None, got {refit.shape}")
-            # A seen finger's restart counts as a motion only if the finger was moving before it.
-            refit = refit & (~seen | self._sat_still(float(t)))
+            # A seen finger's restart counts as a motion only if the finger was moving before it
+            # (judged only in the frames that restart a seen finger).
+            still = self._sat_still(float(t)) if (refit & seen).any() else False
+            refit = refit & (~seen | still)
         t = float(t)
         self._last_t = t
         cfg = self.cfg
-        heights = self._relative_to_floor(t, heights, refit)
+        heights, stopped = self._relative_to_floor(t, heights, refit)
         ups: list[tuple[str, int, int]] = []
         downs: list[tuple[str, int, int, float, float]] = []   # code, hand, finger, crossing time, touch frame
 
@@ -492,7 +492,7 @@ class PressDetector:
                      for f in range(N_FINGERS)]
             contact = [kinds[f] == _TRACKED and heights[hand, f] < cfg.down_height_m for f in range(N_FINGERS)]
             # A strike that stopped just above the threshold touched down too (stop_band_m).
-            f = self._stopped[hand]
+            f = stopped[hand]
             if (f is not None and kinds[f] == _TRACKED and not contact[f] and fingers[f].phase is Phase.IDLE
                     and heights[hand, f] < cfg.down_height_m + cfg.stop_band_m
                     and not any(t - g.last_press_t < cfg.stop_quiet_s - _TIME_EPS_S for g in fingers)):
@@ -542,8 +542,9 @@ class PressDetector:
             splayed = len(tracked) >= 2 and max(tracked) - min(tracked) > cfg.max_spread_m
             speeds = {}
             for f in range(N_FINGERS):
-                if fingers[f].phase is Phase.IDLE and kinds[f] == _TRACKED and contact[f]:
-                    speed = self._strike_speed(fingers[f], t, resting or splayed)
+                if (not (resting or splayed) and fingers[f].phase is Phase.IDLE and kinds[f] == _TRACKED
+                        and contact[f]):
+                    speed = self._strike_speed(fingers[f], t)
                     if speed is not None:
                         speeds[f] = speed
             pressing = self._pressing(fingers, t, speeds, heights[hand], seen[hand], key_index[hand] >= 0)
@@ -653,17 +654,18 @@ class PressDetector:
 
     # -- the pieces ----------------------------------------------------------------------------
 
-    def _relative_to_floor(self, t: float, heights: np.ndarray, refit: np.ndarray) -> np.ndarray:
-        """heights (2, 5) metres relative to each finger's contact floor; learns the floors
-        (refit: (2, 5) bool, fingers whose fall, if any, was the fit's restart, not a strike),
-        and notes per hand the finger whose strike stopped this frame (`_stopped`).
+    def _relative_to_floor(self, t: float, heights: np.ndarray,
+                           refit: np.ndarray) -> tuple[np.ndarray, list[int | None]]:
+        """heights (2, 5) metres relative to each finger's contact floor, learning the floors
+        (refit: (2, 5) bool, fingers whose fall, if any, was the fit's restart, not a strike);
+        and per hand the finger whose strike-shaped fall stopped this frame, or None.
 
         The shift in force is the one learnt up to the previous frame, so that a frame's own
         height never moves the threshold it is compared with.
         """
         cfg = self.cfg
         out = heights.copy()
-        self._stopped = [None] * N_HANDS
+        stopped: list[int | None] = [None] * N_HANDS
         for hand in range(N_HANDS):
             falls = {}                       # finger -> the height its strike-shaped fall stopped at
             drops = {}                       # finger -> how far it fell over the same two frames
@@ -699,7 +701,7 @@ class PressDetector:
             others = [drops[g] for g in range(1, N_FINGERS) if g != f and g in drops]
             if others and float(np.median(others)) > cfg.floor_hand_drop_max * drops[f]:
                 continue
-            self._stopped[hand] = f
+            stopped[hand] = f
             finger = self._fingers[hand][f]
             finger.floor_samples.append(falls[f])          # the last floor_window are kept
             # The shift changes only in the frame after a strike's bottom: a touch-down it makes
@@ -717,7 +719,7 @@ class PressDetector:
                         if other is not finger:
                             other.rebase_m += shift - other.floor_shift
                         other.floor_shift = shift
-        return out
+        return out, stopped
 
     def _floor_shift(self, samples) -> float:
         """The height shift (metres) that puts the median of floor samples at floor_ref_m."""
@@ -818,12 +820,10 @@ class PressDetector:
                     out[hand, f] = max(hs) - min(hs) < cfg.refit_still_m
         return out
 
-    def _strike_speed(self, finger: _Finger, t: float, resting: bool) -> float | None:
+    def _strike_speed(self, finger: _Finger, t: float) -> float | None:
         """The speed (m/s, downwards) of this touch-down if it is a key press, else None (the
-        hand's confidence was checked before)."""
+        hand's confidence, rest and spread were checked before)."""
         cfg = self.cfg
-        if resting:
-            return None
         if t - finger.last_press_t < cfg.debounce_s - _TIME_EPS_S:
             return None
         # A strike comes from a lift: within the window the fingertip was above the up threshold
