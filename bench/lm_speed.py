@@ -58,7 +58,8 @@ def record(camera: str, frames: int):
     try:
         for i in range(n):
             frame[0] = i
-            states = tracker.update(pre.process(seq.depth_m(i), K, bg), bg)
+            obs = pre.process(seq.depth_m(i), K, bg, cut_necks=not tracker.assigns_by_model)
+            states = tracker.update(obs, bg)
             for st in states:
                 if st.initialised or not st.present:
                     skip.add((i, st.label))

@@ -103,6 +103,13 @@ class PreprocessConfig:
     attach_margin_m: such a part joins its nearest hand only if the other hand is at least this
         much farther away; else (two thumbs side by side over the space bar) it is passed on as
         `Observation.loose` for the tracker, whose fitted hands know whose finger it is.
+    neck_cut_px: with two hands near each other (within attach_distance_m), each hand region is
+        eroded by this many pixels (0 = never), and a part that then comes apart from the rest is
+        cut off at its neck: a finger of the other hand touching this one only at its tip (the
+        right thumb's tip on the left thumb's over the space bar, its base cut from its own palm by
+        the depth jump at its outline). Such a part is passed on as loose when the other hand comes
+        within attach_distance_m (the neck says nothing about whose finger it is: it touches the
+        region it was cut from by construction); else it stays with its region.
     max_hands: at most this many hands per frame (1 or 2).
     split_width_m: a single region wider than this in x (camera frame) holds two touching hands
         and is split in two.
@@ -141,6 +148,7 @@ class PreprocessConfig:
     min_hand_pixels: int = 800
     attach_distance_m: float = 0.04
     attach_margin_m: float = 0.015
+    neck_cut_px: int = 1
     max_hands: int = 2
     split_width_m: float = 0.17
     track_gate_m: float = 0.15
@@ -176,7 +184,7 @@ class PreprocessConfig:
             raise ValueError(
                 f"PreprocessConfig.nearest_max_hands must be 1 or 2, got {self.nearest_max_hands!r}")
         for name in ("speckle_min_pixels", "min_hand_pixels", "rim_erosion_px", "rim_erosion_with_background_px", "stride",
-                     "border_max_pixels", "weak_window_px"):
+                     "border_max_pixels", "weak_window_px", "neck_cut_px"):
             value = getattr(self, name)
             lowest = 1 if name == "stride" else 0
             if int(value) != value or value < lowest:
@@ -227,8 +235,9 @@ class Observation:
         (the threshold in force plus PreprocessConfig.observable_margin_m): the fitter expects no
         measurement there.
     loose_points: (m, 3) float64 camera frame, loose_pixels: (m, 2) int64: parts of a hand that
-        are not connected to either hand region and lie near both (PreprocessConfig.
-        attach_margin_m); they are in depth_filtered too.
+        could be either hand's: not connected to either hand region and near both
+        (PreprocessConfig.attach_margin_m), or hanging on one by a neck and near the other
+        (PreprocessConfig.neck_cut_px). They are in depth_filtered too.
     """
 
     hands: list[HandObservation]
@@ -360,13 +369,17 @@ class Preprocessor:
         raise ValueError(f"track_id {track_id} is not a current track")
 
     # ----------------------------------------------------------------------------------------
-    def process(self, depth: np.ndarray, K: np.ndarray, background: np.ndarray | None = None) -> Observation:
+    def process(self, depth: np.ndarray, K: np.ndarray, background: np.ndarray | None = None,
+                cut_necks: bool = True) -> Observation:
         """One frame.
 
         depth: (H, W) float32 metres, 0 (or NaN) = no measurement.
         K: (3, 3) float64 pinhole intrinsics.
         background: (H, W) float metres, the static reference frame (0 = no measurement there),
             or None for the nearest-blob mode.
+        cut_necks: look for parts hanging on a hand by a neck (PreprocessConfig.neck_cut_px).
+            A tracker that reassigns the measurements by its fitted hands
+            (Tracker.assigns_by_model) has no need of it: it decides such parts the same way.
         """
         cfg = self.cfg
         depth = _check_depth("depth", depth)
@@ -442,7 +455,9 @@ class Preprocessor:
             limit = min(cfg.max_hands, cfg.nearest_max_hands)
             regions = [item[3] for item in ranked[:limit]]
         regions = [r for r in regions if r.z.size >= cfg.min_hand_pixels]
+        regions, necked = self._cut_necks(regions) if cut_necks else (regions, [])
         regions, loose = self._attach(regions, fragments)
+        loose = necked + loose
         if limit == 2 and len(regions) == 1:
             regions = self._split(regions[0], K)
         labelled = self._track(regions, K)
@@ -522,6 +537,53 @@ class Preprocessor:
             regions.append(_Region(vv + offset[0], uu + offset[1], depth[vv, uu]))
         return regions
 
+    def _cut_necks(self, hands: list[_Region]) -> tuple[list[_Region], list[_Region]]:
+        """(hands, loose): with two hands near each other, each without the parts that hang on
+        it by a neck and come within attach_distance_m of the other hand
+        (PreprocessConfig.neck_cut_px), and those parts. A hand with no such part comes back
+        as it was."""
+        cfg = self.cfg
+        if len(hands) != 2 or cfg.neck_cut_px <= 0 or cfg.attach_distance_m <= 0:
+            return hands, []
+        boxes = [_box(h) for h in hands]
+        if _box_gap(boxes[0], boxes[1]) > cfg.attach_distance_m:
+            return hands, []  # far apart: nothing of one can be the other's
+        size = 2 * cfg.neck_cut_px + 1
+        kernel = np.ones((size, size), np.uint8)
+        out, loose = [], []
+        for index, region in enumerate(hands):
+            # 1. The region's mask in its bounding box (with a margin for the erosion), eroded.
+            v0, u0 = int(region.v.min()) - 1, int(region.u.min()) - 1
+            height, width = int(region.v.max()) - v0 + 2, int(region.u.max()) - u0 + 2
+            flat = (region.v - v0) * width + (region.u - u0)  # each pixel's index in the box
+            mask = np.zeros(height * width, np.uint8)
+            mask[flat] = 1
+            core = cv2.erode(mask.reshape(height, width), kernel, borderType=cv2.BORDER_CONSTANT, borderValue=0)
+            n, labels = cv2.connectedComponents(core, connectivity=4, ltype=cv2.CV_16U)
+            if n <= 2:
+                out.append(region)  # nothing hangs on a neck (the usual case)
+                continue
+            # 2. Every pixel of the region to a part of the core: its own, or (a rim pixel the
+            # erosion removed) its neighbour's; one no part reaches stays with the largest part.
+            grown = cv2.dilate(labels, kernel, borderType=cv2.BORDER_CONSTANT, borderValue=0)
+            part_of = np.where(labels > 0, labels, grown).ravel().take(flat).astype(np.intp)
+            area = np.bincount(part_of, minlength=n)
+            main = int(np.argmax(area[1:])) + 1
+            # 3. The parts the other hand comes near are cut off (too small to be a finger: a
+            # corner the erosion pinched off, which stays).
+            cut = np.zeros(n, bool)
+            for k in np.flatnonzero(area >= max(cfg.speckle_min_pixels, 1)):
+                if k == 0 or k == main:
+                    continue
+                piece = region.subset(part_of == k)
+                # Near by their boxes (a bound from below on their points' distance, at a
+                # fraction of its cost): a part in doubt goes to the tracker, which can tell.
+                if _box_gap(_box(piece), boxes[1 - index]) <= cfg.attach_distance_m:
+                    cut[k] = True
+                    loose.append(piece)
+            out.append(region.subset(~cut.take(part_of)) if cut.any() else region)
+        return out, loose
+
     def _attach(self, hands: list[_Region], fragments: list[_Region]) -> tuple[list[_Region], list[_Region]]:
         """(hands, loose): each hand joined by the fragments that belong to it (see
         PreprocessConfig.attach_distance_m and attach_margin_m), and the fragments near both.
@@ -534,25 +596,12 @@ class Preprocessor:
             return hands, []
         bound = cfg.attach_distance_m + cfg.attach_margin_m
         samples = [h.xyz[::4] for h in hands]
-        boxes = [(pts.min(axis=0), pts.max(axis=0)) for pts in samples]
-        # A tree is built only for a hand some fragment comes near, and as an unbalanced,
-        # non-compact tree (half the building time; the nearest distance found is the same).
-        trees: list[cKDTree | None] = [None] * len(hands)
+        boxes = [_box(h) for h in hands]
         joined: list[list[_Region]] = [[h] for h in hands]
         loose = []
         for frag in fragments:
             query = frag.xyz[::4]
-            lo, hi = query.min(axis=0), query.max(axis=0)
-            d = np.full(len(hands), np.inf)
-            for i, (h_lo, h_hi) in enumerate(boxes):
-                # The boxes' distance bounds every pair's from below: beyond the search radius
-                # (with a nanometre to spare for rounding) the tree would find nothing (inf).
-                gap = np.maximum(np.maximum(lo - h_hi, h_lo - hi), 0.0)
-                if np.sqrt(gap @ gap) > bound + 1e-9:
-                    continue
-                if trees[i] is None:
-                    trees[i] = cKDTree(samples[i], balanced_tree=False, compact_nodes=False)
-                d[i] = trees[i].query(query, distance_upper_bound=bound)[0].min()
+            d = np.array([_nearest_distance(query, samples[i], boxes[i], bound) for i in range(len(hands))])
             order = np.argsort(d)
             if d[order[0]] > cfg.attach_distance_m:
                 continue                                  # not a part of either hand
@@ -694,6 +743,56 @@ class Preprocessor:
 
         self._tracks = [_Track(ids[i], labels[i], cents[i]) for i in range(len(regions))]
         return [(regions[i], ids[i], labels[i]) for i in range(len(regions))]
+
+
+def _box(region: _Region) -> tuple[np.ndarray, np.ndarray]:
+    """(lo (3,), hi (3,)) camera frame: a box holding every point of the region, from its pixel
+    box and depth range (no pass over its points).
+
+    x / z = (u - cx) / fx grows with u, so the slopes of the pixels at the smallest and largest u
+    bound every point's; x lies between those slopes times the nearest and farthest depth (y
+    likewise with v).
+    """
+    z_lo, z_hi = float(region.z.min()), float(region.z.max())
+    lo, hi = np.empty(3), np.empty(3)
+    for k, pix in ((0, region.u), (1, region.v)):
+        i_lo, i_hi = int(np.argmin(pix)), int(np.argmax(pix))
+        s_lo = region.xyz[i_lo, k] / region.xyz[i_lo, 2]
+        s_hi = region.xyz[i_hi, k] / region.xyz[i_hi, 2]
+        ends = (s_lo * z_lo, s_lo * z_hi, s_hi * z_lo, s_hi * z_hi)
+        lo[k], hi[k] = min(ends), max(ends)
+    lo[2], hi[2] = z_lo, z_hi
+    return lo, hi
+
+
+def _box_gap(a: tuple[np.ndarray, np.ndarray], b: tuple[np.ndarray, np.ndarray]) -> float:
+    """The distance between two boxes (lo (3,), hi (3,)): 0 where they overlap."""
+    gap = np.maximum(np.maximum(a[0] - b[1], b[0] - a[1]), 0.0)
+    return float(np.sqrt(gap @ gap))
+
+
+def _nearest_distance(query: np.ndarray, points: np.ndarray, box: tuple[np.ndarray, np.ndarray],
+                      bound: float) -> float:
+    """The smallest distance from query (m, 3) to points (n, 3) inside box (their _box), or inf
+    when it is beyond bound.
+
+    The boxes' distance bounds every pair's from below: beyond the bound (with a nanometre to
+    spare for rounding) there is nothing to search. Only the points within the bound of the
+    query's box can be nearest: a tree on those alone (unbalanced and not compact: half the
+    building time, the same distance).
+    """
+    lo, hi = query.min(axis=0), query.max(axis=0)
+    if _box_gap((lo, hi), box) > bound + 1e-9:
+        return np.inf
+    a, b = lo - bound, hi + bound
+    near = np.ones(len(points), bool)
+    for k in range(3):
+        column = points[:, k]
+        near &= (column >= a[k]) & (column <= b[k])
+    if not near.any():
+        return np.inf
+    tree = cKDTree(points.compress(near, axis=0), balanced_tree=False, compact_nodes=False)
+    return float(tree.query(query, distance_upper_bound=bound)[0].min())
 
 
 def _grow_into_weak(fg: np.ndarray, depth: np.ndarray, background: np.ndarray, both_valid: np.ndarray,

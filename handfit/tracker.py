@@ -577,6 +577,13 @@ class Tracker:
         except Exception:
             pass
 
+    @property
+    def assigns_by_model(self) -> bool:
+        """Whether the next update gives each measurement near both hands to the hand whose
+        fitted skin is nearer (both hands are tracked): preprocessing need not decide it
+        (handfit.preprocess.Preprocessor.process's cut_necks)."""
+        return all(self.tracks[h].q is not None for h in HANDS)
+
     def _assign_by_model(self, hands: dict, loose: tuple[np.ndarray, np.ndarray]) -> dict:
         """Give each measurement to the hand whose last fitted skin is nearer.
 
@@ -645,7 +652,7 @@ class Tracker:
                                              background_threshold_m)
             except (OSError, EOFError, ValueError) as exc:
                 remote = self._drop_worker(exc)
-        if len(hands) == 2 and all(self.tracks[h].q is not None for h in HANDS):
+        if len(hands) == 2 and self.assigns_by_model:
             hands = self._assign_by_model(hands, (observation.loose_points, observation.loose_pixels))
         hands = {k: v for k, v in hands.items() if len(v[0]) >= self.cfg.min_points}
         if remote is None and self.cfg.workers >= 2:

@@ -148,6 +148,55 @@ def test_a_thumb_cut_off_by_a_depth_jump_stays_with_its_hand():
     assert not off.hands[1].mask[115:125, 262:270].any()    # without attaching it is lost
 
 
+def thumbs_touching(right_u: int):
+    """Two hands whose thumbs touch over the space bar: the right hand's thumb (a bar 10 px
+    tall, 4 cm in front of its palm, so the depth jump cuts it from the palm) reaches across to
+    the left hand and touches it at its tip, at the left hand's depth, by a neck 2 px tall. The
+    right hand's disc is at right_u. Returns (depth, background, the thumb's pixels (H, W) bool)."""
+    depth, bg = scene([(80, 120, 36), (right_u, 120, 36)])
+    thumb = np.zeros((H, W), bool)
+    thumb[115:125, 126:right_u - 10] = True       # the thumb, over the right palm's left part
+    thumb[119:121, 112:126] = True               # its tip touching the left hand's rim
+    # Its depth: the left hand's at the tip, nearing the camera towards its base (continuous).
+    u = np.arange(W)
+    ramp = HAND_Z - 0.04 * np.clip((u - 112) / float(right_u - 36 - 112), 0, 1)
+    depth = np.where(thumb, ramp[None, :], depth).astype(np.float32)
+    return depth, bg, thumb
+
+
+def test_a_thumb_touching_the_other_hand_only_at_its_tip_is_left_to_the_tracker():
+    depth, bg, thumb = thumbs_touching(right_u=200)
+    pre = Preprocessor(PreprocessConfig(stride=1))
+    obs = pre.process(depth, K, bg)
+    left, right = obs.hands
+    # The thumb is nobody's by position: it hangs on the left hand by a neck and lies over the
+    # right palm. It is passed on as loose (the tracker's fitted hands decide), not given to
+    # the left hand it touches.
+    body = thumb.copy()
+    body[:, :128] = False                       # the bar, away from its tip
+    assert not (left.mask & body).any() and not (right.mask & body).any()
+    loose = np.zeros((H, W), bool)
+    loose[obs.loose_pixels[:, 1], obs.loose_pixels[:, 0]] = True
+    assert loose[body].mean() > 0.9
+    assert left.mask[100:140, 60:100].all()           # the left hand itself is whole
+    # Without the neck cut the left hand takes the thumb.
+    off = Preprocessor(PreprocessConfig(stride=1, neck_cut_px=0)).process(depth, K, bg)
+    assert off.hands[0].mask[body].mean() > 0.9
+
+
+def test_a_part_hanging_on_a_neck_stays_with_its_hand_when_the_other_hand_is_far():
+    # The same bar with no hand under it (the other hand 8 cm beyond its end): it can only be
+    # the left hand's own.
+    depth, bg, thumb = thumbs_touching(right_u=280)
+    depth[thumb] = HAND_Z
+    depth[115:125, 180:W] = np.where(thumb[115:125, 180:W], bg[115:125, 180:W], depth[115:125, 180:W])
+    obs = Preprocessor(PreprocessConfig(stride=1)).process(depth, K, bg)
+    left, right = obs.hands
+    bar = thumb.copy()
+    bar[:, 180:] = False
+    assert left.mask[bar].mean() > 0.9 and len(obs.loose_points) == 0
+
+
 def test_flying_pixels_at_the_rim_and_spikes_are_removed():
     depth, bg = scene([(160, 120, 40)], noise=0.0)
     vv, uu = np.mgrid[0:H, 0:W]

@@ -45,6 +45,17 @@ def test_a_loose_thumb_goes_to_the_hand_whose_thumb_is_there_and_strays_are_drop
     assert len(out["right"][0]) == len(hands["right"][0]) + 30
 
 
+def test_preprocessing_decides_parts_in_doubt_until_both_hands_are_tracked():
+    # Before both hands have a fitted skin, nobody can tell a thumb touching the other hand
+    # whose it is but the preprocessor (Preprocessor.process's cut_necks); then the tracker can.
+    tracker = Tracker(TrackerConfig(workers=1))
+    assert not tracker.assigns_by_model
+    tracker.tracks["left"].q = placed(tracker.tracks["left"].model, -0.045)
+    assert not tracker.assigns_by_model
+    tracker.tracks["right"].q = placed(tracker.tracks["right"].model, 0.045)
+    assert tracker.assigns_by_model
+
+
 def _rendered(model, q):
     """HandData of `model` at pose q over a desk 0.5 m from a camera looking at it (no noise)."""
     from handfit.fitdata import Background, HandData, Silhouette

@@ -90,7 +90,7 @@ def fit_sequence(seq, solver: str = "lm", *, max_frames: int | None = None, seed
     for i in range(n):
         depth = seq.depth_m(i)
         t0 = time.perf_counter()
-        obs = pre.process(depth, K, background)
+        obs = pre.process(depth, K, background, cut_necks=not tracker.assigns_by_model)
         t1 = time.perf_counter()
         states = tracker.update(obs, background)
         t2 = time.perf_counter()

@@ -130,7 +130,8 @@ class Pipeline:
 
     def process(self, frame: DepthFrame) -> PipelineOutput:
         t0 = time.perf_counter()
-        obs = self.pre.process(frame.depth, frame.K, self.background)
+        obs = self.pre.process(frame.depth, frame.K, self.background,
+                               cut_necks=not self.tracker.assigns_by_model)
         states = self.tracker.update(obs, self.background)
         tips = np.stack([s.fingertips for s in states])                        # (2, 5, 3)
         # A new track earns the right to type: its fingers settle over its first frames (the
