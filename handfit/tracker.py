@@ -99,6 +99,11 @@ class TrackerConfig:
     retry_every: int = 5               # every so many frames one finger is refitted from neutral
     retry_iterations: int = 4
     retry_gain_m: float = 0.0001       # keep the refit if the symmetric error drops this much
+    # With one hand tracked and the other not (being initialised), the parts preprocessing could
+    # not give to either (Observation.loose_points) go to the tracked hand where they lie this
+    # close to its fitted skin, and to the other hand elsewhere: a hand coming back into view
+    # beside the tracked one keeps its own thumb. With neither tracked they are left out.
+    loose_to_tracked_m: float = 0.01
     # After initialisation the palm is also tried turned by these angles (radians) in its own
     # plane and shifted by these distances (metres at scale 1) across it, every combination,
     # each refitted init_turn_iterations steps, and the best kept by the symmetric error:
@@ -247,7 +252,7 @@ class HandTrack:
         st.finger_refit = self._refit.copy()
         st.residual_m = self._residual
         st.iterations = it
-        turned = self.turned_away(q)
+        turned = self.turned_away(q) or self.shape_at_limit()
         if turned:
             st.confidence = 0.0
         if self.low >= self.cfg.lost_frames or turned:
@@ -368,6 +373,20 @@ class HandTrack:
         palm2cam = self.model.palm_transform(q)
         return bool((c.fingers_forward is not None and float(palm2cam[:3, 1] @ c.fingers_forward) < np.cos(c.max_turn_rad))
                     or (c.desk_up is not None and float(palm2cam[:3, 2] @ c.desk_up) < np.cos(c.max_roll_rad)))
+
+    def shape_at_limit(self) -> bool:
+        """Whether the shape settled on (after scale_frames) has its scale or width at the end
+        of its range (LMConfig.scale_range, width_range): no hand is shaped so, but a fit gone
+        wrong can make up for its misplaced fingers there (a hand initialised half in view,
+        entering at the image's edge, settled on width 1.3 and was tracked so, 2-7 cm off, with
+        full confidence for the rest of the minute). Such a fit is lost, like one turned away.
+        Not before the shape has settled: an initialisation often ends at a limit and comes
+        back from it over the next frames."""
+        if self.cfg.solver != "lm" or not self.scale_frozen:
+            return False
+        c, eps = self.lm.cfg, 1e-6
+        return bool(not c.scale_range[0] + eps < self.scale < c.scale_range[1] - eps
+                    or not c.width_range[0] + eps < self.width < c.width_range[1] - eps)
 
     def _centre_on(self, q: np.ndarray, data: HandData, centroid: np.ndarray) -> np.ndarray:
         """Shift q so that the skin the camera can see (inside the image) is centred on the data.
@@ -624,6 +643,26 @@ class Tracker:
         # (np.compress: the same rows as boolean indexing, quicker)
         return {h: (P.compress(sel, axis=0), U.compress(sel, axis=0)) for h, sel in (("left", left), ("right", right))}
 
+    def _give_loose(self, hands: dict, loose: tuple[np.ndarray, np.ndarray]) -> dict:
+        """With one hand tracked: the loose parts within TrackerConfig.loose_to_tracked_m of its
+        fitted skin to it, the rest to the other hand; with neither: hands as they were (the
+        loose parts left out). hands, loose: as `_assign_by_model`'s."""
+        tracked = [h for h in HANDS if self.tracks[h].q is not None]
+        if len(tracked) != 1:
+            return hands
+        mine = tracked[0]
+        other = "right" if mine == "left" else "left"
+        t = self.tracks[mine]
+        skin = scaled(t.model.vertices(t.q), t.q, t.scale)
+        bound = self.cfg.loose_to_tracked_m
+        d, _ = PointGrid(skin, cell_m=VERTEX_CELL_M).query(loose[0], distance_upper_bound=bound)
+        near = d <= bound
+        out = dict(hands)
+        for h, sel in ((mine, near), (other, ~near)):
+            if sel.any():
+                out[h] = (np.concatenate([hands[h][0], loose[0][sel]]), np.concatenate([hands[h][1], loose[1][sel]]))
+        return out
+
     def update(self, observation, background: np.ndarray | None = None,
                background_threshold_m: float | None = None) -> list[HandState]:
         """observation: handfit.preprocess.Observation; background: (H, W) float32 metres, the
@@ -652,8 +691,12 @@ class Tracker:
                                              background_threshold_m)
             except (OSError, EOFError, ValueError) as exc:
                 remote = self._drop_worker(exc)
-        if len(hands) == 2 and self.assigns_by_model:
-            hands = self._assign_by_model(hands, (observation.loose_points, observation.loose_pixels))
+        if len(hands) == 2:
+            loose = (observation.loose_points, observation.loose_pixels)
+            if self.assigns_by_model:
+                hands = self._assign_by_model(hands, loose)
+            elif len(loose[0]):
+                hands = self._give_loose(hands, loose)
         hands = {k: v for k, v in hands.items() if len(v[0]) >= self.cfg.min_points}
         if remote is None and self.cfg.workers >= 2:
             remote = self._hand_over(observation.depth_filtered.shape, len(hands) == 2)

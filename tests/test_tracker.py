@@ -56,6 +56,30 @@ def test_preprocessing_decides_parts_in_doubt_until_both_hands_are_tracked():
     assert tracker.assigns_by_model
 
 
+def test_with_one_hand_tracked_a_loose_part_goes_to_it_only_where_its_skin_is():
+    # The left hand is tracked, the right one is coming back into view beside it: of the parts
+    # preprocessing could not decide, those on the left hand's fitted skin are its, the rest
+    # (the returning hand's own thumb) go to the returning hand, not lost.
+    tracker = Tracker(TrackerConfig(workers=1))
+    left = tracker.tracks["left"]
+    left.q = placed(left.model, -0.045)
+    V = left.model.vertices(left.q)
+    hands = {"left": (V[::3], np.zeros((len(V[::3]), 2), np.int64)),
+             "right": (V[::3] + [0.09, 0, 0], np.zeros((len(V[::3]), 2), np.int64))}
+    rng = np.random.default_rng(1)
+    on_left = left.model.fingertips(left.q)[0] + rng.normal(0, 0.001, (30, 3))
+    returning = np.array([0.02, 0.08, 0.40]) + rng.normal(0, 0.002, (40, 3))   # 2 cm off its skin
+    loose = np.concatenate([on_left, returning])
+    out = tracker._give_loose(hands, (loose, np.zeros((len(loose), 2), np.int64)))
+    assert len(out["left"][0]) == len(hands["left"][0]) + 30
+    assert len(out["right"][0]) == len(hands["right"][0]) + 40
+    assert np.array_equal(out["right"][0][-40:], returning)
+    # With neither hand tracked the parts stay out (nobody can tell whose they are).
+    left.q = None
+    out = tracker._give_loose(hands, (loose, np.zeros((len(loose), 2), np.int64)))
+    assert all(len(out[h][0]) == len(hands[h][0]) for h in hands)
+
+
 def _rendered(model, q):
     """HandData of `model` at pose q over a desk 0.5 m from a camera looking at it (no noise)."""
     from handfit.fitdata import Background, HandData, Silhouette
@@ -432,6 +456,30 @@ def test_a_hand_fitted_the_wrong_way_round_or_turned_over_is_lost_at_once_and_fo
         st = track.update(data, K)                              # initialised again, the right way
         assert st.initialised and not st.lost
         assert np.max(np.linalg.norm(st.fingertips - m.fingertips(truth), axis=1)) < 0.015
+
+
+def test_a_hand_whose_settled_shape_ran_to_the_end_of_its_range_is_lost_and_found_again():
+    # A fit gone wrong (a hand initialised half in view) can swell the hand to make up for its
+    # misplaced fingers; once the shape has settled at a limit of its range the fit is not
+    # trusted: lost, and initialised again from the data.
+    cfg = TrackerConfig(workers=1, retry_every=0)
+    track = Tracker(cfg, seed=0).tracks["right"]
+    m = track.model
+    truth = placed(m, 0.0)
+    data, K = _rendered(m, truth)
+    track.update(data, K)
+    assert not track.shape_at_limit()
+    track.frames = cfg.scale_frames          # settled...
+    track.scale_frozen = True
+    track.width = track.lm.cfg.width_range[1]    # ...at the widest a hand may be
+    st = track.update(data, K)
+    assert st.lost and st.confidence == 0.0
+    st = track.update(data, K)
+    assert st.initialised and not st.lost and not track.shape_at_limit()
+    assert np.max(np.linalg.norm(st.fingertips - m.fingertips(truth), axis=1)) < 0.015
+    # While the shape is still being estimated a limit is no verdict: initialisations end there.
+    track.width, track.scale_frozen = track.lm.cfg.width_range[1], False
+    assert not track.shape_at_limit()
 
 
 def test_the_hands_directions_must_be_directions():
