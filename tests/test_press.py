@@ -509,6 +509,19 @@ def splayed_fit_types_nothing():
                       "same strike types J.", [(11, "KEY_J", "down"), (13, "KEY_J", "up")], config={})
 
 
+def sunk_fit_types_nothing():
+    s = Scene(16)
+    # A broken fit: the right ring fingertip tracked 16 mm under the desk (over max_sink_m; the
+    # spread, 40 mm, is within max_spread_m) while the index strikes; then the ring back at
+    # hover, and the index again.
+    s.move(RIGHT, RING, 0, [-16.0] * 7)
+    s.move(RIGHT, INDEX, 3, [24.0, 0.5, 0.5, 15.0])
+    s.move(RIGHT, INDEX, 10, [24.0, 0.5, 0.5, 15.0])
+    return s.document("sunk_fit_types_nothing", "The index strikes while the ring fingertip is tracked "
+                      "16 mm under the desk: no key (a broken fit); with the ring back at hover, the "
+                      "same strike types J.", [(11, "KEY_J", "down"), (13, "KEY_J", "up")], config={})
+
+
 SCENARIOS = [single_touch, hold, double_tap, bounce, resting_hand_together, resting_hand_slow,
              rest_after_press, hand_down_staggered, typing_neighbours_near, settle_vs_gentle_strike, typist_like,
              hover, shift_held, caps_lock_struck_by_mistake, caps_lock_held, shift_same_frame, low_confidence, confidence_drop,
@@ -516,7 +529,7 @@ SCENARIOS = [single_touch, hold, double_tap, bounce, resting_hand_together, rest
              struck_order_kept, neighbour_dragged_down, aim_slides_onto_its_key, aim_quick_tap,
              biased_finger_learns_its_floor, hand_floor_borrowed, lowered_hand_teaches_no_floor,
              strike_stops_just_above, neighbour_stops_after_a_strike, borrowed_floor_is_no_motion,
-             splayed_fit_types_nothing]
+             splayed_fit_types_nothing, sunk_fit_types_nothing]
 
 
 # -- golden files ----------------------------------------------------------------------------------

@@ -59,7 +59,8 @@ One small state machine per finger (hand 0 = left, 1 = right; fingers 0..4 = thu
 - Confidence: no presses from a hand whose tracking confidence is below `min_confidence`, and
   its held keys are released when it drops there. Nor for `regain_s` after it is back: a fit
   that was doubtful is still catching up with the hand. Nor strikes from a hand whose fingertips
-  lie more than `max_spread_m` apart in height: no typing hand does that, a broken fit does.
+  lie more than `max_spread_m` apart in height, or one of whose fingertips is tracked more than
+  `max_sink_m` below the key plane: no typing hand does that, a broken fit does.
 - Tracking glitches: a height that jumps by more than `max_height_jump_m` between two frames is
   ignored for that frame (the fitter snapping to a wrong finger for a frame is not a press).
   So is the jump of a fit the tracker restarted (`refit`), where the fingertip is hidden or sat
@@ -245,6 +246,12 @@ class PressConfig:
         false presses in recorded idle minutes came from such fits (spreads of 57-81 mm), the
         hand confident all the same (0.7-0.9). 50 mm removed those four and changed no typing
         run.
+    max_sink_m: a hand with a tracked fingertip more than this below the key plane strikes
+        nothing (keys it holds stay down): the desk is solid, and at the virtual typist's presses
+        the striking hand's fingertips stayed above -8.3 mm (within three frames of 15484
+        presses of recorded runs at 60 wpm, both cameras). A fit with a finger sunk 16 mm into
+        the desk is broken: an idle minute's hand, lowered to rest so fitted, typed with its
+        little finger. 0 turns it off.
     lost_grace_s: a held key survives its fingertip being untracked this long (0.05 s: one missed
         frame at 30 fps); it is released at the first frame after.
     min_observed: a fingertip seen less than this (the tracker's 0..1 per finger) is unseen: its
@@ -284,6 +291,7 @@ class PressConfig:
     lock_hold_s: float = 0.25
     refit_still_m: float = 0.002
     max_spread_m: float = 0.05
+    max_sink_m: float = 0.012
     lost_grace_s: float = 0.05
     warmup_s: float = 0.5
     regain_s: float = 0.3
@@ -320,6 +328,7 @@ class PressConfig:
                                                             "min_down_velocity_mps", "lost_grace_s",
                                                             "rest_window_s", "warmup_s", "regain_s", "min_observed",
                                                             "sympathy_window_s", "stop_band_m", "stop_quiet_s", "refit_still_m", "aim_s", "lock_hold_s", "floor_ref_m",
+                                                            "max_sink_m",
                                                             "floor_lower_max_m", "floor_raise_max_m")):
                 raise ValueError(f"{f.name} must be > 0, got {value!r}")
         if self.up_height_m <= self.down_height_m:
@@ -474,6 +483,7 @@ class PressDetector:
         t = float(t)
         self._last_t = t
         cfg = self.cfg
+        plane_heights = heights                 # (above the key plane, not the learnt floors)
         heights, stopped = self._relative_to_floor(t, heights, refit)
         ups: list[tuple[str, int, int]] = []
         downs: list[tuple[str, int, int, float, float]] = []   # code, hand, finger, crossing time, touch frame
@@ -540,9 +550,11 @@ class PressDetector:
             #    none from a hand whose fingertips lie implausibly far apart in height.
             tracked = [heights[hand, f] for f in range(N_FINGERS) if kinds[f] == _TRACKED]
             splayed = len(tracked) >= 2 and max(tracked) - min(tracked) > cfg.max_spread_m
+            sunk = cfg.max_sink_m > 0 and any(kinds[f] == _TRACKED and plane_heights[hand, f] < -cfg.max_sink_m
+                                              for f in range(N_FINGERS))
             speeds = {}
             for f in range(N_FINGERS):
-                if (not (resting or splayed) and fingers[f].phase is Phase.IDLE and kinds[f] == _TRACKED
+                if (not (resting or splayed or sunk) and fingers[f].phase is Phase.IDLE and kinds[f] == _TRACKED
                         and contact[f]):
                     speed = self._strike_speed(fingers[f], t)
                     if speed is not None:
