@@ -603,6 +603,11 @@ class Tracker:
         (handfit.preprocess.Preprocessor.process's cut_necks)."""
         return all(self.tracks[h].q is not None for h in HANDS)
 
+    def _fitted_skin(self, label: str) -> np.ndarray:
+        """(V, 3) camera frame: the skin of the hand `label` at its last fitted pose and scale."""
+        t = self.tracks[label]
+        return scaled(t.model.vertices(t.q), t.q, t.scale)
+
     def _assign_by_model(self, hands: dict, loose: tuple[np.ndarray, np.ndarray]) -> dict:
         """Give each measurement to the hand whose last fitted skin is nearer.
 
@@ -617,10 +622,7 @@ class Tracker:
         U = np.concatenate([hands[h][1] for h in HANDS] + [loose[1]])
         n_left, n_right = len(hands["left"][0]), len(hands["right"][0])
         to_right = np.concatenate([np.zeros(n_left, bool), np.ones(n_right, bool), np.zeros(len(loose[0]), bool)])
-        skins = []
-        for h in HANDS:
-            t = self.tracks[h]
-            skins.append(scaled(t.model.vertices(t.q), t.q, t.scale))
+        skins = [self._fitted_skin(h) for h in HANDS]
         # Only points within reach of both skins (their boxes, grown by 2 cm) are in question.
         margin = 0.02
         x, y, z = P.T
@@ -652,10 +654,8 @@ class Tracker:
             return hands
         mine = tracked[0]
         other = "right" if mine == "left" else "left"
-        t = self.tracks[mine]
-        skin = scaled(t.model.vertices(t.q), t.q, t.scale)
         bound = self.cfg.loose_to_tracked_m
-        d, _ = PointGrid(skin, cell_m=VERTEX_CELL_M).query(loose[0], distance_upper_bound=bound)
+        d, _ = PointGrid(self._fitted_skin(mine), cell_m=VERTEX_CELL_M).query(loose[0], distance_upper_bound=bound)
         near = d <= bound
         out = dict(hands)
         for h, sel in ((mine, near), (other, ~near)):
