@@ -351,6 +351,14 @@ class LMSolver:
             H += Hp
             g += gp
             cost += cp
+            if estimate_scale and not scale_free:
+                # The shape is held in this step: its data columns are zero, and its prior alone
+                # would step it towards the prior's centre (scale 1), a step the cost check then
+                # throws away together with the pose's. Held, it does not move at all.
+                H[30:, :] = 0.0
+                H[:, 30:] = 0.0
+                H[30:, 30:] = np.eye(n_par - 30)
+                g[30:] = 0.0
             # 5. damped step, accepted if it lowers the cost on these pairs.
             diag = np.diag(H).copy()
             step, L = np.empty(n_par), np.empty((n_par, n_par))

@@ -252,6 +252,32 @@ def test_a_slender_hands_width_is_estimated_and_reported():
     assert track.width == 1.0 and track.model is track.base_model
 
 
+def test_a_large_and_a_small_hand_are_both_fitted_at_their_size():
+    """Over its first frames the track estimates the hand's scale; a hand 9 % larger than the
+    model and one 8 % smaller both come out within 2 % of their size, and equally close: the
+    estimate is not pulled back towards the model's own size. (It was: in the first half of
+    each frame's steps, where the scale is held, its prior alone stepped it towards 1 and the
+    cost check then threw the whole step away, pose included. The large hand settled 2.5 %
+    small, the small one 1 % large.)"""
+    from handfit import HandShape
+
+    ratios = []
+    for size in (1.09, 0.92):
+        truth_model = HandModel.load("right", HandShape(scale=size))
+        rest = placed(truth_model, 0.0)
+        rng = np.random.default_rng(1)
+        track = Tracker(TrackerConfig(workers=1), seed=0).tracks["right"]
+        scales = []
+        for _ in range(20):                      # the fingers move a little from frame to frame
+            q = rest.copy()
+            q[6:] += rng.normal(0.0, 0.03, 24)
+            data, K = _rendered(truth_model, truth_model.clamp(q))
+            scales.append(track.update(data, K).scale)
+        ratios.append(float(np.mean(scales[10:])) / size)
+    assert all(abs(r - 1.0) < 0.02 for r in ratios), ratios
+    assert abs(ratios[0] - ratios[1]) < 0.006, ratios
+
+
 def test_the_worker_reports_its_hands_shape_back_to_this_process():
     """The tracker splits touching hands by their fitted skins, so the right hand's shape, fitted
     in the worker, is kept in step here."""
