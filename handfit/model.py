@@ -22,6 +22,9 @@ from .skeleton import BONE_NAMES, DOF_NAMES, LIMITS, N_BONES, N_DOF, Pose, Skele
 from .skin import build_skin
 
 SIDES = ("right", "left")
+# (side, HandShape) -> the `length_directions` of models built so: every model made from one of
+# them shares its entry, and so do two trackers' (or a worker's warm-up's and its track's).
+_LENGTH_DIRS: dict = {}
 
 
 @dataclass
@@ -62,6 +65,7 @@ class HandModel:
         self._moves = np.ascontiguousarray(self.skeleton.depends, dtype=np.float64)  # (20, 30) bone moves with DOF
         self._all = np.arange(len(self.rest_vertices))
         self._width_dir: np.ndarray | None = None     # see width_direction
+        self._length_dirs: dict = _LENGTH_DIRS.setdefault((side, shape), {})   # see length_directions
         self._cache: _Posed | None = None
         # `_fill_jacobian` relies on the DOF order: three translations, then rotations.
         assert not self.skeleton._is_rev_dof()[:3].any() and self.skeleton._is_rev_dof()[3:].all()
@@ -106,6 +110,58 @@ class HandModel:
             mirror = np.array([-1.0, 1.0, 1.0]) if self.side == "left" else np.ones(3)
             self._width_dir = (build_skin(wider).vertices * mirror - self.rest_vertices) / step
         return self._width_dir
+
+    @property
+    def length_directions(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """How the hand changes per unit of each finger's length factor (HandShape.finger_length,
+        thumb to little): (rest vertices (5, V, 3) palm frame metres, the skeleton's D-H offsets
+        d (5, 30) and lengths a (5, 30)).
+
+        A length factor stretches the finger's three bones and leaves the rest alone; skeleton
+        and skin are built from the bone lengths by linear steps, so both are affine in each
+        factor, exactly (tests check it against models built afresh). Built when first asked for
+        (five more skeletons and skins, about half a second), shared by the models `with_width`
+        and `with_finger_length` make from this one."""
+        if "dirs" not in self._length_dirs:
+            mirror = np.array([-1.0, 1.0, 1.0]) if self.side == "left" else np.ones(3)
+            rest_d0, rest_a = self.skeleton._d0, self.skeleton._a
+            dV, dd, da = [], [], []
+            for k in range(5):
+                fl = list(self.shape.finger_length)
+                step = 0.1 if fl[k] + 0.1 <= 2.0 else -0.1
+                fl[k] += step
+                an = default_anatomy(replace(self.shape, finger_length=tuple(fl)))
+                sk = Skeleton(an, mirror=(self.side == "left"))
+                dV.append((build_skin(an).vertices * mirror - self.rest_vertices) / step)
+                dd.append((sk._d0 - rest_d0) / step)
+                da.append((sk._a - rest_a) / step)
+            self._length_dirs["dirs"] = (np.array(dV), np.array(dd), np.array(da))
+        return self._length_dirs["dirs"]
+
+    def with_finger_length(self, finger_length) -> "HandModel":
+        """This hand with shape.finger_length = finger_length ((5,) factors, thumb to little),
+        made from it without building a skin or a skeleton (see `length_directions`): the LM
+        solver changes the lengths while it fits. The same model when they are its own."""
+        fl = tuple(float(v) for v in finger_length)
+        if fl == self.shape.finger_length:
+            return self
+        shape = replace(self.shape, finger_length=fl)     # (HandShape checks the range)
+        dV, dd, da = self.length_directions
+        delta = np.asarray(fl) - np.asarray(self.shape.finger_length)       # (5,)
+        out = copy.copy(self)
+        out.shape = shape
+        out._anatomy = None
+        out.rest_vertices = np.ascontiguousarray(self.rest_vertices + np.tensordot(delta, dV, axes=1))
+        sk = copy.copy(self.skeleton)
+        sk._d0 = self.skeleton._d0 + delta @ dd
+        sk._a = self.skeleton._a + delta @ da
+        args = list(self.skeleton._fk_args)
+        args[2], args[3] = np.ascontiguousarray(sk._d0, dtype=np.float64), np.ascontiguousarray(sk._a, dtype=np.float64)
+        sk._fk_args = tuple(args)
+        out.skeleton = sk
+        out._rest_inv = np.linalg.inv(sk.forward(out.rest_pose()).bone2world)
+        out._cache = None
+        return out
 
     def with_width(self, width: float) -> "HandModel":
         """This hand with shape.width = width, made from it without building a skin (see

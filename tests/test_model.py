@@ -295,3 +295,25 @@ def test_skin_cached_per_pose_is_the_same_whatever_the_call_order_and_safe_to_mo
         assert np.array_equal(first.joint_positions(q, rows), np.array([first.joints(q)[n] for n in names]))
     with pytest.raises(ValueError, match="joint"):
         first.joint_index("sixth_finger_tip")
+
+
+@pytest.mark.parametrize("side", ["right", "left"])
+def test_a_hand_with_other_finger_lengths_made_from_this_one_is_the_hand_built_afresh(side):
+    """The fitter changes the finger lengths while it fits (`with_finger_length`, from the
+    affine `length_directions`): the skin, joints and fingertips at any pose are those of the
+    model built with those lengths, also after a change of width."""
+    lengths = (1.04, 0.96, 1.03, 0.95, 1.06)
+    made = HandModel.load(side, HandShape(width=1.05)).with_finger_length(lengths).with_width(0.95)
+    built = HandModel.load(side, HandShape(width=0.95, finger_length=lengths))
+    q = built.pose_from(index_mcp_flex=0.5, middle_pip_flex=0.8, ring_dip_flex=0.4, thumb_mcp_flex=0.3,
+                        little_mcp_abd=0.1, palm_tz=0.4, palm_rx=0.3)
+    assert made.shape == built.shape
+    assert np.allclose(made.vertices(q), built.vertices(q), atol=1e-12)
+    assert np.allclose(made.fingertips(q), built.fingertips(q), atol=1e-12)
+    assert made.joints(q).keys() == built.joints(q).keys()
+    assert all(np.allclose(made.joints(q)[k], built.joints(q)[k], atol=1e-12) for k in built.joints(q))
+    # the lengths moved the fingers (and only the long fingers' and thumb's skin)
+    plain = HandModel.load(side, HandShape(width=0.95))
+    assert np.abs(made.fingertips(q) - plain.fingertips(q)).max() > 0.002
+    with pytest.raises(ValueError, match="finger_length"):
+        plain.with_finger_length((1.0, 1.0, 1.0, 1.0, 3.0))
