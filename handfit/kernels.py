@@ -595,7 +595,7 @@ def grid_query(points, order, start, lo, cell, nx, ny, nz, X, bound, dist, idx):
 
 @_jit
 def prior_terms(q, q_prev, has_prev, temporal_w, twist, twist_sigma, dip, pip, dip_ratio, dip_sigma,
-                joints, coll_a, coll_b, coll_min, coll_sigma, s, scale_sigma, w, w0, width_sigma, n,
+                joints, coll_a, coll_b, coll_min, coll_sigma, s, s0, scale_sigma, w, w0, width_sigma, n,
                 g, D, dist):
     """The LM solver's prior residuals at pose q (30,), scale s and width w: their cost, and
     their gradient added into g (n,) (n: 30, 31 with the scale, 32 with the width too).
@@ -607,7 +607,7 @@ def prior_terms(q, q_prev, has_prev, temporal_w, twist, twist_sigma, dip, pip, d
       scale 1, scaled here about the wrist q[:3]) closer than coll_min s cost
       ((coll_min s - |d|) / coll_sigma)^2 / 2; their gradient needs the joint Jacobian, which
       the caller adds from D (pairs, 3) (the offsets a - b) and dist (pairs,) (|d|), written;
-    - scale (s - 1) / scale_sigma and width (w - w0) / width_sigma, for n >= 31 and n == 32.
+    - scale (s - s0) / scale_sigma and width (w - w0) / width_sigma, for n >= 31 and n >= 32.
     """
     cost = 0.0
     if has_prev:
@@ -639,10 +639,10 @@ def prior_terms(q, q_prev, has_prev, temporal_w, twist, twist_sigma, dip, pip, d
             r = gap / coll_sigma
             cost += 0.5 * r * r
     if n >= 31:
-        r = (s - 1.0) / scale_sigma
+        r = (s - s0) / scale_sigma
         cost += 0.5 * r * r
         g[30] += r / scale_sigma
-    if n == 32:
+    if n >= 32:
         r = (w - w0) / width_sigma
         cost += 0.5 * r * r
         g[31] += r / width_sigma

@@ -38,6 +38,7 @@ _COLLISION_PAIRS = [(a, b, j) for a, b in (("index", "middle"), ("middle", "ring
 # Stand-ins for a frame with no silhouette or no background (the compiled loop's argument types)
 _NO_IMAGE = np.zeros((1, 1), dtype=np.float32)
 _NO_FLAT = np.zeros(1)
+_LENGTH_STEP = 0.01      # (a finger length factor's difference quotient: exact, see _jacobian)
 _COLLISION_NAMES = sorted({f"{f}_{j}" for a, b, j in _COLLISION_PAIRS for f in (a, b)})
 
 
@@ -99,6 +100,12 @@ class LMConfig:
     width_sigma: float = 0.06           # the pull towards the model's own width (hands vary ~6 %)
     step_sigma_width: float = 0.03
     width_range: tuple[float, float] = (0.7, 1.3)
+    # With the width, each finger's length (HandShape.finger_length, thumb to little): fingers
+    # differ from the hand's proportions by several per cent, and a finger fitted too long
+    # curls to fit its data, its tip short of where it is. 0 turns it off (needs the width on).
+    finger_length_sigma: float = 0.05   # the pull towards the model's own lengths
+    step_sigma_finger_length: float = 0.02
+    finger_length_range: tuple[float, float] = (0.88, 1.12)
     # A fingertip counts as seen when this fraction of its last phalanx's vertices is visible with
     # a measurement within inlier_m (about a third of them face the camera at best).
     observed_fraction: float = 0.12
@@ -111,7 +118,12 @@ class FitResult:
     before each step and after the last;
     m2d_inliers / d2m_inliers: fractions of pairs within LMConfig.inlier_m;
     finger_observed: (5,) thumb..little, 0..1: how much of each finger's last phalanx the camera
-        sees with a measurement on it (LMConfig.observed_fraction of its vertices counts as 1)."""
+        sees with a measurement on it (LMConfig.observed_fraction of its vertices counts as 1);
+    finger_length: the HandShape.finger_length fitted with (thumb to little);
+    shape_information: (7,) what this frame's data say of scale, width and the five finger
+        lengths, as precisions (1 / variance) of each with the pose and the others free (the
+        Schur complement of the last shape-estimating step's normal equations, without the
+        shape prior; zeros where not estimated). See ShapePrior."""
 
     q: np.ndarray
     scale: float
@@ -123,6 +135,25 @@ class FitResult:
     accepted: int = 0
     finger_observed: np.ndarray = field(default_factory=lambda: np.ones(5))
     width: float = 1.0
+    finger_length: tuple = (1.0, 1.0, 1.0, 1.0, 1.0)
+    shape_information: np.ndarray = field(default_factory=lambda: np.zeros(7))
+
+
+@dataclass(frozen=True)
+class ShapePrior:
+    """What is believed of the hand's shape before a frame is fitted: scale, width and finger
+    lengths (5,), and how sure (precisions, 1 / sigma^2; (7,) in that order). None: LMConfig's
+    (scale 1, the model's own width and lengths, at scale_sigma, width_sigma and
+    finger_length_sigma). A tracker fitting frame after frame passes its last estimate with the
+    precision gathered so far (the default's plus each frame's FitResult.shape_information):
+    a recursive least-squares estimate, in which the frames' evidence adds up. Pulled back to
+    the default shape afresh in every frame, a finger's length (which one frame hardly tells
+    from its flexion) settles only part of the way from the default to the data's."""
+
+    scale: float = 1.0
+    width: float | None = None
+    finger_length: tuple | None = None
+    precision: np.ndarray | None = None
 
 
 def scaled(V: np.ndarray, q: np.ndarray, s: float) -> np.ndarray:
@@ -165,9 +196,10 @@ class LMSolver:
         sig[:3] = c.temporal_sigma_palm_t
         sig[3:6] = c.temporal_sigma_palm_r
         self._temporal_w = 1.0 / sig
-        step = np.full(32, c.step_sigma_finger)
+        step = np.full(37, c.step_sigma_finger)
         step[:3], step[3:6], step[30] = c.step_sigma_palm_t, c.step_sigma_palm_r, c.step_sigma_scale
         step[31] = c.step_sigma_width
+        step[32:37] = c.step_sigma_finger_length
         self._step_w = 1.0 / step ** 2
         names = model.dof_names
         self._twist = np.array([i for i, n in enumerate(names) if n.endswith("tm_twist") and not n.startswith("thumb")])
@@ -177,6 +209,8 @@ class LMSolver:
         self._incident = incident_faces(len(model.rest_vertices), model.faces)
         self._diag30 = (np.arange(30), np.arange(30))
         self._prior_weight = 1.0
+        self._shape_prior = (np.r_[1.0, model.shape.width, model.shape.finger_length],
+                             np.r_[self.cfg.scale_sigma, self.cfg.width_sigma, np.full(5, self.cfg.finger_length_sigma)])
         self._prior_H: dict = {}      # (n, temporal, prior weight) -> `_prior_hessian`
         self._collision_idx = np.array([model.joint_index(nm) for nm in _COLLISION_NAMES])
         pos = {nm: i for i, nm in enumerate(_COLLISION_NAMES)}
@@ -191,6 +225,7 @@ class LMSolver:
 
     def solve(self, data: HandData, q0: np.ndarray, K: np.ndarray, rng: np.random.Generator, *,
               q_prev: np.ndarray | None = None, scale: float = 1.0, width: float | None = None,
+              finger_length=None, shape_prior: ShapePrior | None = None, estimate_lengths: bool = True,
               estimate_scale: bool = False,
               iterations: int | None = None, rigid_first: int = 0,
               prior_weight: float = 1.0, final_pairs: bool = True) -> FitResult:
@@ -200,18 +235,33 @@ class LMSolver:
         frame). final_pairs: pair up once more after the last step, so that residual_m and the
         coverages describe the returned pose (False: they describe the pose before the last
         step, and the solve is one pairing cheaper, as the tracker uses it).
-        scale, width: the hand's shape to fit with (width: HandShape.width, None: the model's);
-        estimate_scale: fit them too (the width unless LMConfig.width_sigma is 0)."""
+        scale, width, finger_length: the hand's shape to fit with (width: HandShape.width,
+        finger_length: (5,) its finger_length; None: the model's);
+        estimate_scale: fit them too (the width unless LMConfig.width_sigma is 0, the finger
+        lengths unless finger_length_sigma or width_sigma is 0 or estimate_lengths is False),
+        pulled towards shape_prior."""
         self._prior_weight = float(prior_weight)
         c = self.cfg
         base = self.model
         w = base.shape.width if width is None else float(width)
-        m = base.with_width(w)          # (the model itself at its own width)
+        fl = np.array(base.shape.finger_length if finger_length is None else finger_length, dtype=float)
+        m = base.with_width(w).with_finger_length(fl)   # (the model itself at its own shape)
         q = m.clamp(np.asarray(q0, dtype=float))
         s = float(scale)
+        sp = shape_prior or ShapePrior()
+        # The shape prior: centres (7,) and sigmas (7,) of scale, width and the finger lengths.
+        centre = np.r_[sp.scale, base.shape.width if sp.width is None else sp.width,
+                       base.shape.finger_length if sp.finger_length is None else sp.finger_length]
+        sigma = np.r_[c.scale_sigma, c.width_sigma, np.full(5, c.finger_length_sigma)]
+        if sp.precision is not None:
+            sigma = 1.0 / np.sqrt(np.asarray(sp.precision, dtype=float))
+        self._shape_prior = (centre, sigma)
+        shape_info = np.zeros(7)
         fit_width = estimate_scale and c.width_sigma > 0
+        fit_lengths = fit_width and c.finger_length_sigma > 0 and estimate_lengths
         # The parameters: the 30 DOF, then the scale (31) and the width (32) when estimated.
-        n_par = 32 if fit_width else 31 if estimate_scale else 30
+        # (then the five finger lengths (32..36), when estimated: only with the width)
+        n_par = 37 if fit_lengths else 32 if fit_width else 31 if estimate_scale else 30
         mu = c.damping
         history: list[float] = []
         n_iter = c.iterations if iterations is None else iterations
@@ -347,13 +397,15 @@ class LMSolver:
                 g += A_sil.T @ r_sil
                 cost += 0.5 * r_sil @ r_sil
             # 4. priors.
-            Hp, gp, cp = self._priors(q, s, w, q_prev, n_par, posed=posed)
+            Hp, gp, cp = self._priors(q, s, w, q_prev, n_par, posed=posed, fl=fl)
             H += Hp
             g += gp
             cost += cp
+            if scale_free:
+                shape_info = self._shape_information(H, n_par)
             if estimate_scale and not scale_free:
                 # The shape is held in this step: its data columns are zero, and its prior alone
-                # would step it towards the prior's centre (scale 1), a step the cost check then
+                # would step it towards the shape prior's centre, a step the cost check then
                 # throws away together with the pose's. Held, it does not move at all.
                 H[30:, :] = 0.0
                 H[:, 30:] = 0.0
@@ -369,24 +421,25 @@ class LMSolver:
                 q_new = np.clip(q + step[:30], self._lo, self._hi)
                 s_new = float(np.clip(s + step[30], *c.scale_range)) if estimate_scale else s
                 w_new = float(np.clip(w + step[31], *c.width_range)) if fit_width else w
-                m_new = base.with_width(w_new)
+                fl_new = np.clip(fl + step[32:37], *c.finger_length_range) if fit_lengths else fl
+                m_new = base.with_width(w_new).with_finger_length(fl_new)
                 if not c.check_steps:
                     # Tracking: the trust region (step_sigma_*) keeps steps small enough to take
                     # them unchecked, which saves re-skinning and re-scoring every trial.
                     accepted += 1
-                    q, s, w, m = q_new, s_new, w_new, m_new
+                    q, s, w, fl, m = q_new, s_new, w_new, fl_new, m_new
                     break
                 # The whole skin at the trial pose: its paired and silhouette points are rows of
                 # it, and when the step is taken the next pairing starts from it.
                 posed_new = m_new._posed(q_new)
                 V_new = scaled(m_new._skin(posed_new), q_new, s_new)
                 cost_new = (kernels.pair_cost(V_new, idx, target, nrm, tp, wp, 1.0 / c.sigma_m)
-                            + self._priors(q_new, s_new, w_new, q_prev, n_par, cost_only=True, posed=posed_new)
+                            + self._priors(q_new, s_new, w_new, q_prev, n_par, cost_only=True, posed=posed_new, fl=fl_new)
                             + (0.0 if sil_idx is None else
                                self._outside_terms(data, V_new.take(sil_idx, axis=0), K, rows=False)[1]))
                 if cost_new <= cost:
                     accepted += 1
-                    q, s, w, m = q_new, s_new, w_new, m_new
+                    q, s, w, fl, m = q_new, s_new, w_new, fl_new, m_new
                     V_next = V_new
                     mu = max(mu / 3.0, 1e-7)
                     break
@@ -394,7 +447,27 @@ class LMSolver:
         residual = history[-1] if history else float("inf")
         return FitResult(q=q, scale=s, width=w, residual_m=residual, iterations=steps,
                          history=history, m2d_inliers=stats[0], d2m_inliers=stats[1], accepted=accepted,
-                         finger_observed=observed)
+                         finger_observed=observed, finger_length=tuple(float(v) for v in fl),
+                         shape_information=shape_info)
+
+    def _shape_information(self, H: np.ndarray, n: int) -> np.ndarray:
+        """(7,) the precisions of scale, width and finger lengths that the normal equations H
+        (n, n) hold beyond the shape prior, each with the 30 DOF and the other shape parameters
+        free (1 / the diagonal of the inverse Schur complement): how sharply this frame's pairs,
+        with the pose free to make up for a change, tell each."""
+        Hd = H.copy()
+        k = n - 30
+        Hd[30:n, 30:n][np.diag_indices(k)] -= 1.0 / self._shape_prior[1][:k] ** 2
+        A = Hd[:30, :30] + np.eye(30) * (1e-9 * np.trace(Hd[:30, :30]) + 1e-12)
+        B = Hd[:30, 30:n]
+        S = Hd[30:n, 30:n] - B.T @ np.linalg.solve(A, B)
+        out = np.zeros(7)
+        try:
+            cov = np.linalg.inv(S + np.eye(k) * 1e-9)
+            out[:k] = 1.0 / np.maximum(np.diag(cov), 1e-12)
+        except np.linalg.LinAlgError:
+            pass
+        return np.maximum(out, 0.0)
 
     def _finger_observed(self, data: HandData, V: np.ndarray, vis: np.ndarray) -> np.ndarray:
         """(5,) 0..1 per finger: its last phalanx's visible vertices with a measurement near
@@ -418,11 +491,24 @@ class LMSolver:
         m._fill_jacobian(posed, idx, J[:, :, :30], scale=s)
         if n_par >= 31:
             J[:, :, 30] = V1.take(idx, axis=0) - q[:3]
-        if n_par == 32:
+        if n_par >= 32:
             d = np.empty((len(idx), 3))
             kernels.skin_directions(posed.G34, m.bone_index, m.bone_weight, self.model.width_direction,
                                     np.asarray(idx, dtype=np.int64), d)
             J[:, :, 31] = s * d
+        if n_par == 37:
+            # The skin at fixed joint angles is affine in each finger's length factor (the rest
+            # skin is, and the bones' offsets are): a difference quotient is the derivative.
+            X = V1.take(idx, axis=0)
+            fl = np.asarray(m.shape.finger_length)
+            out = np.empty((len(idx), 3))
+            idx64 = np.asarray(idx, dtype=np.int64)
+            for k in range(5):
+                longer = fl.copy()
+                longer[k] += _LENGTH_STEP
+                mk = m.with_finger_length(longer)
+                kernels.skin(mk._posed(q).G34, mk.bone_index, mk.bone_weight, mk.rest_vertices, idx64, out)
+                J[:, :, 32 + k] = (s / _LENGTH_STEP) * (out - X)
         return J
 
     def _silhouette_sample(self, data, V, K, rng):
@@ -488,15 +574,16 @@ class LMSolver:
             return None, cost
         return (keep[:k], dirs[:k], r[:k]), cost
 
-    def _priors(self, q, s, w, q_prev, n, cost_only=False, posed=None):
+    def _priors(self, q, s, w, q_prev, n, cost_only=False, posed=None, fl=None):
         """Prior residuals as (H, g, cost) additions over n parameters (30 DOF, then the scale s
         and the width w when estimated), or the cost alone (`kernels.prior_terms`): a temporal
         prior towards q_prev, the small finger twists towards zero, the DIP following the PIP
         (where the distal phalanx is seen end-on its angle is unobservable), neighbouring fingers
-        kept apart, and the shape towards the model's own. (Joint limits need no term: every q
+        kept apart, and the shape towards the shape prior's (`ShapePrior`). (Joint limits need no term: every q
         the solver tries is clamped into them.) posed: the model's posed cache entry at q, when
-        the caller has it."""
+        the caller has it. fl: (5,) the finger lengths (estimated for n = 37)."""
         c = self.cfg
+        centre, sigma = self._shape_prior
         if posed is None:
             P = self.model.joint_positions(q, self._collision_idx)
         else:
@@ -508,8 +595,12 @@ class LMSolver:
         cost = kernels.prior_terms(
             q, q_prev if has_prev else q, has_prev, self._temporal_w * self._prior_weight, self._twist,
             c.twist_sigma, self._dip, self._pip, c.dip_pip_ratio, c.dip_coupling_sigma, P, self._coll_a,
-            self._coll_b, c.collision_min_m, c.collision_sigma_m, s, c.scale_sigma, w, self.model.shape.width,
-            c.width_sigma, n, g, D, dist)
+            self._coll_b, c.collision_min_m, c.collision_sigma_m, s, centre[0], sigma[0], w, centre[1],
+            sigma[1], n, g, D, dist)
+        if n == 37:
+            r = (np.asarray(fl) - centre[2:]) / sigma[2:]
+            cost += 0.5 * float(r @ r)
+            g[32:37] += r / sigma[2:]
         if cost_only:
             return cost
         # The priors' Hessian is constant but for the collisions: made once per kind of solve.
@@ -532,7 +623,7 @@ class LMSolver:
         temporal prior (when there is a previous pose), the twists, the DIP-PIP coupling and, for
         n >= 31, the scale (n = 32: and the width). Every entry is the same sum, in the same order,
         as added term by term."""
-        key = (n, temporal, self._prior_weight)
+        key = (n, temporal, self._prior_weight, tuple(self._shape_prior[1][:max(n - 30, 0)]))
         H = self._prior_H.get(key)
         if H is None:
             c = self.cfg
@@ -550,8 +641,8 @@ class LMSolver:
             H[pip, dip] += kp * k
             H[pip, pip] += kp * kp
             if n >= 31:
-                H[30, 30] += 1.0 / c.scale_sigma ** 2
-            if n == 32:
-                H[31, 31] += 1.0 / c.width_sigma ** 2
+                H[30:n, 30:n][np.diag_indices(n - 30)] += 1.0 / self._shape_prior[1][:n - 30] ** 2
+            if len(self._prior_H) > 64:     # (a tracker's shape precision changes every frame)
+                self._prior_H.clear()
             self._prior_H[key] = H
         return H.copy()

@@ -15,8 +15,8 @@ and returns one HandState per hand slot (left, right):
    few millimetres, and the fraction of measurements explained by the model; a hand whose
    confidence stays low for a few frames is declared lost and re-initialised (after a few
    frames' wait if it was lost soon after it was found: a hand the data cannot hold);
-4. the hand's shape, its overall scale and its width (slender or stout), is estimated online over
-   the first second of a track (LM only), then frozen and reported.
+4. the hand's shape, its overall scale, its width (slender or stout) and each finger's length, is
+   estimated online over the first second of a track (LM only), then frozen and reported.
 """
 from __future__ import annotations
 
@@ -33,7 +33,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from .fitdata import Background, HandData, Silhouette, pixels_of, visible_vertices
-from .lm import LMConfig, LMSolver, scaled
+from .lm import LMConfig, LMSolver, ShapePrior, scaled
 from .mesh import vertex_normals
 from .model import HandModel
 from .nearest import VERTEX_CELL_M, PointGrid
@@ -64,6 +64,11 @@ class TrackerConfig:
     init_iterations: int = 8           # per hypothesis (the first 3 rigid)
     init_refine_iterations: int = 30
     scale_frames: int = 30             # estimate the scale over the first second at 30 fps
+    # How much of each frame's evidence on the shape (LMSolver's shape_information) is kept from
+    # frame to frame (see ShapePrior): a frame's pairs are not independent measurements (their
+    # errors are correlated along a finger, and consecutive frames see nearly the same pose),
+    # so it counts for less than it claims. 0: every frame pulled to the default shape afresh.
+    shape_evidence: float = 0.3
     inlier_m: float = 0.008
     confidence_lost: float = 0.35      # below this for `lost_frames` frames: lost
     lost_frames: int = 3
@@ -131,7 +136,8 @@ class HandState:
 
     label: "left" | "right"; present: a hand is tracked in this slot;
     q: (30,) pose, camera frame (NaN when absent); scale: overall scale of the hand; width: its
-    HandShape.width (fingers' and palm's cross-sections);
+    HandShape.width (fingers' and palm's cross-sections); finger_length: (5,) its
+    HandShape.finger_length, thumb to little;
     fingertips: (5, 3) camera frame metres, thumb to little (NaN when absent);
     confidence: 0..1; residual_m: eq. 11 over the visible vertices; iterations; lost: this frame
     declared the track lost; initialised: this frame started a new track; ms: fitting time;
@@ -146,6 +152,7 @@ class HandState:
     q: np.ndarray = field(default_factory=lambda: np.full(30, np.nan))
     scale: float = 1.0
     width: float = 1.0
+    finger_length: tuple = (1.0, 1.0, 1.0, 1.0, 1.0)
     fingertips: np.ndarray = field(default_factory=lambda: np.full((5, 3), np.nan))
     confidence: float = 0.0
     residual_m: float = float("nan")
@@ -164,7 +171,7 @@ class HandTrack:
     def __init__(self, label: str, model: HandModel, cfg: TrackerConfig, lm_cfg: LMConfig | None,
                  pmf_cfg: PMFConfig | None, rng: np.random.Generator):
         self.label = label
-        self.base_model = model           # the shape it was made with; `model`: at the fitted width
+        self.base_model = model           # the shape it was made with; `model`: at the fitted shape
         self.model = model
         self.cfg = cfg
         self.lm = LMSolver(model, lm_cfg)
@@ -184,7 +191,18 @@ class HandTrack:
     @width.setter
     def width(self, value: float) -> None:
         if value != self.model.shape.width:      # (a new model also starts a new pose cache)
-            self.model = self.base_model.with_width(value)
+            self.model = self.base_model.with_width(value).with_finger_length(self.model.shape.finger_length)
+
+    @property
+    def finger_length(self) -> tuple:
+        """The hand's fitted HandShape.finger_length, thumb to little."""
+        return self.model.shape.finger_length
+
+    @finger_length.setter
+    def finger_length(self, value) -> None:
+        value = tuple(float(v) for v in value)
+        if value != self.model.shape.finger_length:
+            self.model = self.base_model.with_width(self.model.shape.width).with_finger_length(value)
 
     def reset(self, wait_frames: int = 0) -> None:
         """Forget the hand; wait_frames: frames to wait before initialising again."""
@@ -194,8 +212,9 @@ class HandTrack:
         self.q: np.ndarray | None = None
         self.q_prev: np.ndarray | None = None
         self.scale = 1.0
-        self.width = self.base_model.shape.width
+        self.model = self.base_model
         self.scale_frozen = False
+        self.shape_evidence = np.zeros(7)     # precisions gathered of scale, width, lengths (_fit)
         self.frames = 0
         self.low = 0
         self._observed = np.ones(5)       # per finger, how well the last fit saw its tip
@@ -245,6 +264,7 @@ class HandTrack:
         st.q = q.copy()
         st.scale = self.scale
         st.width = self.width
+        st.finger_length = self.finger_length
         st.fingertips = scaled(self.model.fingertips(q), q, self.scale)
         st.confidence = conf
         st.age = self.frames
@@ -286,6 +306,7 @@ class HandTrack:
             if name.startswith(finger + "_"):
                 q_alt[i] = self._neutral[i]
         r = self.lm.solve(data, q_alt, K, self.rng, q_prev=None, scale=self.scale, width=self.width,
+                          finger_length=self.finger_length,
                           iterations=self.cfg.retry_iterations, final_pairs=False)
         seed = int(self.rng.integers(1 << 30))
         # (both scores on the same sample of the data, drawn once)
@@ -306,15 +327,29 @@ class HandTrack:
         else:
             est = not self.scale_frozen
             r = self.lm.solve(data, q0, K, self.rng, q_prev=q_prev, scale=self.scale, width=self.width,
+                              finger_length=self.finger_length, shape_prior=self._shape_prior() if est else None,
                               estimate_scale=est,
                               iterations=self.cfg.lm_iterations if iterations is None else iterations,
                               rigid_first=rigid_first, final_pairs=False)
-            self.scale, self.width = r.scale, r.width
+            self.scale, self.width, self.finger_length = r.scale, r.width, r.finger_length
+            if est:
+                self.shape_evidence = self.shape_evidence + self.cfg.shape_evidence * r.shape_information
         self._residual = r.residual_m
         # The LM's last pairing measured both coverages already (PMF: measure them afresh).
         self._coverage = (r.m2d_inliers, r.d2m_inliers) if self.cfg.solver == "lm" else None
         self._observed = r.finger_observed if self.cfg.solver == "lm" else np.ones(5)
         return r.q, r.iterations
+
+    def _shape_prior(self) -> ShapePrior | None:
+        """The shape the frames so far point to, as sure as their evidence makes it: the
+        default prior's precision plus what the frames gathered (recursive least squares)."""
+        if self.cfg.shape_evidence <= 0:
+            return None
+        c = self.lm.cfg
+        sig = np.r_[c.scale_sigma, c.width_sigma, np.full(5, c.finger_length_sigma)]
+        p0 = 1.0 / np.maximum(sig, 1e-9) ** 2        # (a sigma of 0: that part is not estimated)
+        return ShapePrior(scale=self.scale, width=self.width, finger_length=self.finger_length,
+                          precision=p0 + self.shape_evidence)
 
     @staticmethod
     def _confidence_from(model_covered: float, data_covered: float) -> float:
@@ -375,8 +410,9 @@ class HandTrack:
                     or (c.desk_up is not None and float(palm2cam[:3, 2] @ c.desk_up) < np.cos(c.max_roll_rad)))
 
     def shape_at_limit(self) -> bool:
-        """Whether the shape settled on (after scale_frames) has its scale or width at the end
-        of its range (LMConfig.scale_range, width_range): no hand is shaped so, but a fit gone
+        """Whether the shape settled on (after scale_frames) has its scale, width or a finger's
+        length at the end of its range (LMConfig.scale_range, width_range, finger_length_range):
+        no hand is shaped so, but a fit gone
         wrong can make up for its misplaced fingers there (a hand initialised half in view,
         entering at the image's edge, settled on width 1.3 and was tracked so, 2-7 cm off, with
         full confidence for the rest of the minute). Such a fit is lost, like one turned away.
@@ -385,8 +421,11 @@ class HandTrack:
         if self.cfg.solver != "lm" or not self.scale_frozen:
             return False
         c, eps = self.lm.cfg, 1e-6
+        lo, hi = c.finger_length_range
         return bool(not c.scale_range[0] + eps < self.scale < c.scale_range[1] - eps
-                    or not c.width_range[0] + eps < self.width < c.width_range[1] - eps)
+                    or not c.width_range[0] + eps < self.width < c.width_range[1] - eps
+                    or (c.finger_length_sigma > 0
+                        and not all(lo + eps < v < hi - eps for v in self.finger_length)))
 
     def _centre_on(self, q: np.ndarray, data: HandData, centroid: np.ndarray) -> np.ndarray:
         """Shift q so that the skin the camera can see (inside the image) is centred on the data.
@@ -403,7 +442,8 @@ class HandTrack:
         return q
 
     def chamfer(self, q: np.ndarray, scale: float, data: HandData, K: np.ndarray, seed: int | None = None,
-                sample: np.ndarray | None = None, width: float | None = None) -> float:
+                sample: np.ndarray | None = None, width: float | None = None,
+                finger_length=None) -> float:
         """Symmetric fitting error (metres): visible model -> data plus data -> visible model.
 
         Eq. 11 alone looks only from the model, so a hand fitted the wrong way round (fingers
@@ -412,7 +452,8 @@ class HandTrack:
         `_chamfer_sample`), else drawn with seed (None: the track's generator). width: the hand's
         (None: the track's).
         """
-        m = self.model if width is None else self.base_model.with_width(width)
+        m = self.model if width is None else self.base_model.with_width(width).with_finger_length(
+            self.finger_length if finger_length is None else finger_length)
         V1 = m._skin(m._posed(q))           # the model's cached skin: read only
         V = scaled(V1, q, scale)
         vis = visible_vertices(V, vertex_normals(V1, m.faces), K, m.faces)
@@ -441,7 +482,8 @@ class HandTrack:
         m = self.model
         centroid = data.points.mean(axis=0)
         sample = self._chamfer_sample(data, int(self.rng.integers(1 << 30)))
-        best, best_score = r, self.chamfer(r.q, r.scale, data, K, sample=sample, width=r.width)
+        best, best_score = r, self.chamfer(r.q, r.scale, data, K, sample=sample, width=r.width,
+                                           finger_length=r.finger_length)
         palm2cam = m.palm_transform(r.q)
         for angle in turns:
             for shift in shifts:
@@ -455,8 +497,11 @@ class HandTrack:
                 T[:3, 3] = turn @ (palm2cam[:3, 3] - centroid) + centroid + T[:3, 0] * shift * r.scale
                 # 2. refit from there, the scale free as in the refinement.
                 rt = self.lm.solve(data, m.with_palm_transform(r.q, T), K, self.rng, scale=r.scale,
-                                   width=r.width, estimate_scale=True, iterations=self.cfg.init_turn_iterations)
-                score = self.chamfer(rt.q, rt.scale, data, K, sample=sample, width=rt.width)
+                                   width=r.width, finger_length=r.finger_length, estimate_scale=True,
+                                   estimate_lengths=False,
+                                   iterations=self.cfg.init_turn_iterations)
+                score = self.chamfer(rt.q, rt.scale, data, K, sample=sample, width=rt.width,
+                                     finger_length=rt.finger_length)
                 if score < best_score:
                     best, best_score = rt, score
         return best
@@ -471,7 +516,8 @@ class HandTrack:
         best, best_key = None, None
         hyps = self.hypotheses(data)
         for q0 in hyps:
-            r = self.lm.solve(data, q0, K, self.rng, scale=self.scale, width=self.width, q_prev=q0,
+            r = self.lm.solve(data, q0, K, self.rng, scale=self.scale, width=self.width,
+                              finger_length=self.finger_length, q_prev=q0,
                               iterations=self.cfg.init_iterations, rigid_first=3,
                               prior_weight=self.cfg.init_prior_weight)
             score = self.chamfer(r.q, self.scale, data, K)
@@ -483,10 +529,15 @@ class HandTrack:
                 best, best_key = r, key
         if self.cfg.solver == "pmf":
             return self._fit(data, best.q, K, None)
-        r = self.lm.solve(data, best.q, K, self.rng, scale=self.scale, width=self.width, estimate_scale=True,
+        # (The fingers' lengths are left to the tracking frames: from one frame, started from a
+        # hypothesis, a finger's length is not told from its flexion, and the fit can run
+        # several fingers to the end of their range.)
+        r = self.lm.solve(data, best.q, K, self.rng, scale=self.scale, width=self.width,
+                          finger_length=self.finger_length, estimate_scale=True, estimate_lengths=False,
                           iterations=self.cfg.init_refine_iterations)
         turned = self._turned_palms(data, r, K)
-        self.scale, self.width = turned.scale, turned.width
+        self.scale, self.width, self.finger_length = turned.scale, turned.width, turned.finger_length
+        self.shape_evidence = self.cfg.shape_evidence * turned.shape_information
         self._residual = turned.residual_m
         self._observed = turned.finger_observed
         q = turned.q
@@ -532,6 +583,9 @@ class Tracker:
         self._lm_cfg, self._pmf_cfg, self._seed = lm_cfg, pmf_cfg, seed
         self.tracks = {h: HandTrack(h, models[h], self.cfg, lm_cfg, pmf_cfg, np.random.default_rng([seed, k]))
                        for k, h in enumerate(HANDS)}
+        if self.cfg.solver == "lm" and (lm_cfg or LMConfig()).finger_length_sigma > 0:
+            for t in self.tracks.values():      # (built now, not in the middle of a frame: ~0.3 s)
+                t.base_model.length_directions
         self._remote: _RemoteTrack | None = None
         self._worker: _WorkerProcess | None = None     # started, not yet given its hand
 
@@ -923,7 +977,7 @@ def _track_worker(conn, label: str, side: str, shape: dict, cfg: TrackerConfig, 
                     # (copies: the points outlive this frame's buffer in the solver's data)
                     hand = (arrays[0].copy(), arrays[1].copy())
                 data = None if hand is None else HandData.from_depth(hand[0], hand[1], depth, K, sil, bg)
-                conn.send(("ok", track.update(data, K), (track.q, track.scale, track.width)))
+                conn.send(("ok", track.update(data, K), (track.q, track.scale, track.width, track.finger_length)))
             except Exception as exc:      # reported to the caller, who decides
                 conn.send(("error", repr(exc), None))
             continue
@@ -943,7 +997,7 @@ def _track_worker(conn, label: str, side: str, shape: dict, cfg: TrackerConfig, 
             sil = Silhouette.from_mask(fg) if fg.any() else None
             data = HandData.from_depth(hand[0], hand[1], depth, K, sil, bg)
         try:
-            conn.send(("ok", track.update(data, K), (track.q, track.scale, track.width)))
+            conn.send(("ok", track.update(data, K), (track.q, track.scale, track.width, track.finger_length)))
         except Exception as exc:          # reported to the caller, who decides
             conn.send(("error", repr(exc), None))
 
@@ -964,8 +1018,9 @@ class _RemoteTrack:
         # Where the in-process track has got to, its random generator included: the worker goes
         # on exactly as this process would have.
         state = {k: getattr(local, k)
-                 for k in ("q", "q_prev", "scale", "width", "scale_frozen", "frames", "low", "_retry_turn",
-                           "_observed")}
+                 for k in ("q", "q_prev", "scale", "width", "finger_length", "shape_evidence", "scale_frozen",
+                           "frames", "low",
+                           "_retry_turn", "_observed")}
         state["rng_state"] = local.rng.bit_generator.state
         # (the base model's shape: the width fitted so far is in the state)
         self.conn.send((local.label, local.model.side, local.base_model.shape.as_dict(), cfg, lm_cfg, pmf_cfg,
@@ -1039,7 +1094,7 @@ class _RemoteTrack:
         status, st, qs = self.conn.recv()
         if status != "ok":
             raise RuntimeError(f"hand worker failed: {st}")
-        self.local.q, self.local.scale, self.local.width = qs
+        self.local.q, self.local.scale, self.local.width, self.local.finger_length = qs
         return st
 
     def reset(self) -> None:

@@ -141,6 +141,26 @@ def test_lm_normal_equations_are_the_dense_sums():
     np.testing.assert_allclose(g, g_dense, rtol=1e-12, atol=1e-12 * np.abs(g_dense).max())
 
 
+def test_lm_finger_length_columns_are_the_skins_derivative():
+    """The Jacobian's finger-length columns (the skin is affine in each length at fixed joint
+    angles) against a small difference of models built with those lengths."""
+    model = HandModel.load("left")
+    lengths = np.array([1.02, 0.97, 1.04, 0.99, 1.01])
+    m = model.with_width(1.03).with_finger_length(lengths)
+    q = typing_pose(m)
+    posed = m._posed(q)
+    V1 = m._skin(posed)
+    idx = np.arange(0, len(V1), 3)
+    J = LMSolver(model)._jacobian(m, posed, q, 1.05, V1, idx, 37)
+    for k in range(5):
+        longer = lengths.copy()
+        longer[k] += 1e-6
+        d = (scaled(model.with_width(1.03).with_finger_length(longer).vertices(q), q, 1.05)
+             - scaled(V1, q, 1.05))[idx] / 1e-6
+        assert np.abs(d).max() > 0.05                   # (the finger moves: about its length)
+        assert np.abs(J[:, :, 32 + k] - d).max() < 1e-6
+
+
 def test_lm_damped_step_is_the_linear_solve_or_refuses():
     """The damped step solves (H + diag(d)) x = -g; for a matrix that is not positive definite it
     refuses (the solver then takes numpy's general solve) instead of returning garbage."""
@@ -227,7 +247,7 @@ def test_a_slender_hand_is_fitted_slender_not_small():
 
     def fit(cfg):
         r = LMSolver(model, cfg).solve(data, qt, K, np.random.default_rng(2), iterations=30, estimate_scale=True)
-        fitted = scaled(model.with_width(r.width).fingertips(r.q), r.q, r.scale)
+        fitted = scaled(model.with_width(r.width).with_finger_length(r.finger_length).fingertips(r.q), r.q, r.scale)
         return r, float(np.linalg.norm(fitted - tips, axis=1).mean())
 
     res, tip_err = fit(LMConfig())

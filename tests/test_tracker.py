@@ -7,6 +7,7 @@ import numpy as np
 from conftest import fingertips_fitted_here_and_in_a_worker
 
 from handfit import HandModel
+from handfit.lm import LMConfig
 from handfit.tracker import Tracker, TrackerConfig
 
 
@@ -278,6 +279,43 @@ def test_a_large_and_a_small_hand_are_both_fitted_at_their_size():
     assert abs(ratios[0] - ratios[1]) < 0.006, ratios
 
 
+def test_a_hand_whose_fingers_are_longer_or_shorter_than_the_model_gets_their_lengths():
+    """Fingers differ from the hand's proportions by several per cent. Over its first frames the
+    track estimates each finger's length beside the scale and the width, reports them, and fits
+    the fingertips with them: a finger fitted too long curls to fit its data and its tip lands
+    short, one too short reaches past its data. (Fingers held out flat, where the camera sees
+    them along their length: curled under a camera above the desk, a finger's last two bones
+    are seen end-on and its length is hardly told from its flexion.)"""
+    from handfit import HandShape
+
+    truth_lengths = np.array([1.0, 1.07, 0.94, 1.05, 0.95])
+    truth_model = HandModel.load("right", HandShape(finger_length=tuple(truth_lengths)))
+    rest = placed(truth_model, 0.0)
+    for f in ("index", "middle", "ring", "little"):
+        for j, v in (("mcp_flex", 0.2), ("pip_flex", 0.25), ("dip_flex", 0.15)):
+            rest[truth_model.dof_names.index(f"{f}_{j}")] = v
+
+    def track_it(cfg):
+        rng = np.random.default_rng(1)
+        track = Tracker(TrackerConfig(workers=1), lm_cfg=cfg, seed=0).tracks["right"]
+        errs = []
+        for _ in range(20):                      # the fingers move a little from frame to frame
+            q = truth_model.clamp(rest + np.r_[np.zeros(6), rng.normal(0.0, 0.03, 24)])
+            data, K = _rendered(truth_model, q)
+            st = track.update(data, K)
+            errs.append(np.linalg.norm(st.fingertips - truth_model.fingertips(q), axis=1))
+        return st, np.mean(errs[10:], axis=0)
+
+    st, err = track_it(LMConfig())
+    found = np.array(st.finger_length)
+    assert tuple(found) == st.finger_length
+    # every long finger found longer, every short one shorter, by at least a third of the truth
+    moved = (found - 1.0)[1:] / (truth_lengths - 1.0)[1:]
+    assert np.all(moved > 0.3), found
+    _, err_without = track_it(LMConfig(finger_length_sigma=0.0))
+    assert err[1:].mean() < err_without[1:].mean() - 0.0015, (err, err_without)
+
+
 def test_the_worker_reports_its_hands_shape_back_to_this_process():
     """The tracker splits touching hands by their fitted skins, so the right hand's shape, fitted
     in the worker, is kept in step here."""
@@ -286,6 +324,8 @@ def test_the_worker_reports_its_hands_shape_back_to_this_process():
         assert states[1].width != 1.0                 # (it has been fitted)
         assert (local.scale, local.width) == (states[1].scale, states[1].width)
         assert local.model.shape.width == states[1].width
+        assert states[1].finger_length != (1.0,) * 5
+        assert local.finger_length == local.model.shape.finger_length == states[1].finger_length
 
     fingertips_fitted_here_and_in_a_worker(4, check)
 

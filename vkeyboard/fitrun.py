@@ -87,6 +87,7 @@ def fit_sequence(seq, solver: str = "lm", *, max_frames: int | None = None, seed
     lost = 0
     shapes = {h: [] for h in HANDS}
     widths = {h: [] for h in HANDS}
+    lengths = {h: [] for h in HANDS}
     for i in range(n):
         depth = seq.depth_m(i)
         t0 = time.perf_counter()
@@ -107,6 +108,7 @@ def fit_sequence(seq, solver: str = "lm", *, max_frames: int | None = None, seed
                 iters.append(st.iterations)
                 shapes[st.label].append(st.scale)
                 widths[st.label].append(st.width)
+                lengths[st.label].append(st.finger_length)
             if gt is not None and in_view:
                 if not st.present or st.confidence < figures.confident:
                     lost += 1
@@ -137,6 +139,8 @@ def fit_sequence(seq, solver: str = "lm", *, max_frames: int | None = None, seed
             out["fingertip_lateral_err_mm_mean"] = _mm(np.mean(tip_lat))
     out["hand_scale"] = {h: round(float(np.median(v[-10:])), 4) for h, v in shapes.items() if v}
     out["hand_width"] = {h: round(float(np.median(v[-10:])), 4) for h, v in widths.items() if v}
+    # (thumb to little, relative to the hand's scale)
+    out["hand_finger_length"] = {h: np.round(np.median(v[-10:], axis=0), 4).tolist() for h, v in lengths.items() if v}
     return out
 
 
@@ -178,6 +182,7 @@ def fit_frame(depth: np.ndarray, K: np.ndarray, side: str = "right", background:
         "confidence": round(float(st.confidence), 3),
         "hand_scale": round(float(s), 4),
         "hand_width": round(float(st.width), 4),
+        "hand_finger_length": [round(float(v), 4) for v in st.finger_length],
         "points": int(len(hand.points)),
         "_state": st, "_model": track.model, "_observation": obs,
     }

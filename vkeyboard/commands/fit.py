@@ -60,6 +60,8 @@ def run_fit(args: argparse.Namespace) -> int:
           f"fitting), {figures['iterations_mean']} iterations per hand")
     print(f"  lost frames: {figures['lost_frames']}; hand scale: {figures['hand_scale']}, "
           f"width: {figures.get('hand_width')}")
+    if figures.get("hand_finger_length"):
+        print(f"  finger lengths (thumb to little): {figures['hand_finger_length']}")
     return 0
 
 
