@@ -218,7 +218,10 @@ class PressConfig:
         overhead that was right 239 times of 263, its touch-down's key 226 times.
     warmup_s: a hand that has just come into view (or been found again) types nothing for this
         long, its confidence ramping up (applied by the pipeline, which sees the tracks start):
-        the fitter's fingers settle over a new track's first frames.
+        the fitter's fingers settle over a new track's first frames, and its shape (size, width,
+        finger lengths) over its first second (TrackerConfig.scale_frames): a fingertip moved by
+        a length still settling is no motion. (At 0.5 s, one held-out idle minute typed J: a
+        hand found again as it was lowered to the desk, its index finger's length settling.)
     regain_s: a hand whose confidence has come back to min_confidence or above types nothing for
         this long (its fingers must be seen lifted after it, as after low confidence): the fit was
         doubtful and is catching up with the hand, typically one being lowered from high above
@@ -293,7 +296,7 @@ class PressConfig:
     max_spread_m: float = 0.05
     max_sink_m: float = 0.012
     lost_grace_s: float = 0.05
-    warmup_s: float = 0.5
+    warmup_s: float = 1.0
     regain_s: float = 0.3
     min_observed: float = 0.5
     floor_drop_m: float = 0.008
