@@ -106,6 +106,13 @@ class LMConfig:
     finger_length_sigma: float = 0.05   # the pull towards the model's own lengths
     step_sigma_finger_length: float = 0.02
     finger_length_range: tuple[float, float] = (0.88, 1.12)
+    # The four long fingers' lengths are proportions: their mean is held to the prior's (this
+    # sigma), the hand's size is the scale's. Free, a smaller palm with longer fingers fitted a
+    # foreign (MakeHuman) hand as well as the right ones and ran to the end of the range.
+    finger_length_mean_sigma: float = 0.01
+    # The thumb's length is left alone: seen from either camera its base, deep in the palm, is
+    # hidden, and estimated it ran to the end of its range on the MakeHuman hand.
+    thumb_length: bool = False
     # A fingertip counts as seen when this fraction of its last phalanx's vertices is visible with
     # a measurement within inlier_m (about a third of them face the camera at best).
     observed_fraction: float = 0.12
@@ -403,6 +410,11 @@ class LMSolver:
             cost += cp
             if scale_free:
                 shape_info = self._shape_information(H, n_par)
+            if fit_lengths and not c.thumb_length:      # (held: see LMConfig.thumb_length)
+                H[32, :] = 0.0
+                H[:, 32] = 0.0
+                H[32, 32] = 1.0
+                g[32] = 0.0
             if estimate_scale and not scale_free:
                 # The shape is held in this step: its data columns are zero, and its prior alone
                 # would step it towards the shape prior's centre, a step the cost check then
@@ -601,6 +613,10 @@ class LMSolver:
             r = (np.asarray(fl) - centre[2:]) / sigma[2:]
             cost += 0.5 * float(r @ r)
             g[32:37] += r / sigma[2:]
+            if c.finger_length_mean_sigma > 0:
+                rm = (float(np.mean(fl[1:])) - float(np.mean(centre[3:]))) / c.finger_length_mean_sigma
+                cost += 0.5 * rm * rm
+                g[33:37] += rm / (4.0 * c.finger_length_mean_sigma)
         if cost_only:
             return cost
         # The priors' Hessian is constant but for the collisions: made once per kind of solve.
@@ -642,6 +658,8 @@ class LMSolver:
             H[pip, pip] += kp * kp
             if n >= 31:
                 H[30:n, 30:n][np.diag_indices(n - 30)] += 1.0 / self._shape_prior[1][:n - 30] ** 2
+            if n == 37 and c.finger_length_mean_sigma > 0:
+                H[33:37, 33:37] += 1.0 / (16.0 * c.finger_length_mean_sigma ** 2)
             if len(self._prior_H) > 64:     # (a tracker's shape precision changes every frame)
                 self._prior_H.clear()
             self._prior_H[key] = H

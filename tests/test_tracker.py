@@ -309,9 +309,11 @@ def test_a_hand_whose_fingers_are_longer_or_shorter_than_the_model_gets_their_le
     st, err = track_it(LMConfig())
     found = np.array(st.finger_length)
     assert tuple(found) == st.finger_length
-    # every long finger found longer, every short one shorter, by at least a third of the truth
+    # every long finger found longer, every short one shorter, by at least a quarter of the
+    # truth (their mean held, the scale the hand's size); the thumb's length left alone
     moved = (found - 1.0)[1:] / (truth_lengths - 1.0)[1:]
-    assert np.all(moved > 0.3), found
+    assert np.all(moved > 0.25), found
+    assert found[0] == 1.0
     _, err_without = track_it(LMConfig(finger_length_sigma=0.0))
     assert err[1:].mean() < err_without[1:].mean() - 0.0015, (err, err_without)
 
