@@ -181,6 +181,16 @@ def _rowdot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1] + a[:, 2] * b[:, 2]
 
 
+def _hold(H: np.ndarray, g: np.ndarray, rows: slice) -> None:
+    """Normal equations H (n, n), g (n,) changed in place so that the step leaves the parameters
+    `rows` where they are (their rows and columns the identity's, their gradient zero)."""
+    H[rows, :] = 0.0
+    H[:, rows] = 0.0
+    k = rows.stop - rows.start
+    H[rows, rows] = np.eye(k)
+    g[rows] = 0.0
+
+
 def _unique_small(values: np.ndarray, n: int):
     """np.unique(values, return_inverse=True) for values (k,) int in 0..n-1, by a mask of n:
     (sorted unique values, index of each value among them)."""
@@ -218,7 +228,7 @@ class LMSolver:
         self._prior_weight = 1.0
         self._shape_prior = (np.r_[1.0, model.shape.width, model.shape.finger_length],
                              np.r_[self.cfg.scale_sigma, self.cfg.width_sigma, np.full(5, self.cfg.finger_length_sigma)])
-        self._prior_H: dict = {}      # (n, temporal, prior weight) -> `_prior_hessian`
+        self._prior_H: dict = {}      # (n, temporal, prior weight) -> the pose priors' Hessian
         self._collision_idx = np.array([model.joint_index(nm) for nm in _COLLISION_NAMES])
         pos = {nm: i for i, nm in enumerate(_COLLISION_NAMES)}
         self._coll_a = np.array([pos[f"{a}_{j}"] for a, b, j in _COLLISION_PAIRS])
@@ -410,19 +420,13 @@ class LMSolver:
             cost += cp
             if scale_free:
                 shape_info = self._shape_information(H, n_par)
-            if fit_lengths and not c.thumb_length:      # (held: see LMConfig.thumb_length)
-                H[32, :] = 0.0
-                H[:, 32] = 0.0
-                H[32, 32] = 1.0
-                g[32] = 0.0
+            if fit_lengths and not c.thumb_length:      # (see LMConfig.thumb_length)
+                _hold(H, g, slice(32, 33))
             if estimate_scale and not scale_free:
                 # The shape is held in this step: its data columns are zero, and its prior alone
                 # would step it towards the shape prior's centre, a step the cost check then
-                # throws away together with the pose's. Held, it does not move at all.
-                H[30:, :] = 0.0
-                H[:, 30:] = 0.0
-                H[30:, 30:] = np.eye(n_par - 30)
-                g[30:] = 0.0
+                # throws away together with the pose's.
+                _hold(H, g, slice(30, n_par))
             # 5. damped step, accepted if it lowers the cost on these pairs.
             diag = np.diag(H).copy()
             step, L = np.empty(n_par), np.empty((n_par, n_par))
@@ -637,9 +641,10 @@ class LMSolver:
     def _prior_hessian(self, n: int, temporal: bool) -> np.ndarray:
         """(n, n) a fresh copy of the priors' constant Hessian (all but the collisions): the
         temporal prior (when there is a previous pose), the twists, the DIP-PIP coupling and, for
-        n >= 31, the scale (n = 32: and the width). Every entry is the same sum, in the same order,
-        as added term by term."""
-        key = (n, temporal, self._prior_weight, tuple(self._shape_prior[1][:max(n - 30, 0)]))
+        n >= 31, the shape prior (scale, width, finger lengths and their mean: added to the copy,
+        since a tracker's shape precision changes every frame). Every entry is the same sum, in
+        the same order, as added term by term."""
+        key = (n, temporal, self._prior_weight)
         H = self._prior_H.get(key)
         if H is None:
             c = self.cfg
@@ -656,11 +661,10 @@ class LMSolver:
             H[dip, pip] += k * kp
             H[pip, dip] += kp * k
             H[pip, pip] += kp * kp
-            if n >= 31:
-                H[30:n, 30:n][np.diag_indices(n - 30)] += 1.0 / self._shape_prior[1][:n - 30] ** 2
-            if n == 37 and c.finger_length_mean_sigma > 0:
-                H[33:37, 33:37] += 1.0 / (16.0 * c.finger_length_mean_sigma ** 2)
-            if len(self._prior_H) > 64:     # (a tracker's shape precision changes every frame)
-                self._prior_H.clear()
             self._prior_H[key] = H
-        return H.copy()
+        H = H.copy()
+        if n >= 31:
+            H[30:n, 30:n][np.diag_indices(n - 30)] += 1.0 / self._shape_prior[1][:n - 30] ** 2
+        if n == 37 and self.cfg.finger_length_mean_sigma > 0:
+            H[33:37, 33:37] += 1.0 / (16.0 * self.cfg.finger_length_mean_sigma ** 2)
+        return H
