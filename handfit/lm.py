@@ -229,6 +229,10 @@ class LMSolver:
         self._shape_prior = (np.r_[1.0, model.shape.width, model.shape.finger_length],
                              np.r_[self.cfg.scale_sigma, self.cfg.width_sigma, np.full(5, self.cfg.finger_length_sigma)])
         self._prior_H: dict = {}      # (n, temporal, prior weight) -> the pose priors' Hessian
+        # The model at the shapes last fitted with, (width, finger lengths) -> HandModel: a track's
+        # shape stays put once it has settled, and making the model afresh in every solve and
+        # every step (a copy, a skeleton's inverse) cost about a millisecond per hand and frame.
+        self._shaped: dict = {}
         self._collision_idx = np.array([model.joint_index(nm) for nm in _COLLISION_NAMES])
         pos = {nm: i for i, nm in enumerate(_COLLISION_NAMES)}
         self._coll_a = np.array([pos[f"{a}_{j}"] for a, b, j in _COLLISION_PAIRS])
@@ -262,7 +266,7 @@ class LMSolver:
         base = self.model
         w = base.shape.width if width is None else float(width)
         fl = np.array(base.shape.finger_length if finger_length is None else finger_length, dtype=float)
-        m = base.with_width(w).with_finger_length(fl)   # (the model itself at its own shape)
+        m = self._model_at(w, fl)       # (the model itself at its own shape)
         q = m.clamp(np.asarray(q0, dtype=float))
         s = float(scale)
         sp = shape_prior or ShapePrior()
@@ -438,7 +442,7 @@ class LMSolver:
                 s_new = float(np.clip(s + step[30], *c.scale_range)) if estimate_scale else s
                 w_new = float(np.clip(w + step[31], *c.width_range)) if fit_width else w
                 fl_new = np.clip(fl + step[32:37], *c.finger_length_range) if fit_lengths else fl
-                m_new = base.with_width(w_new).with_finger_length(fl_new)
+                m_new = self._model_at(w_new, fl_new)
                 if not c.check_steps:
                     # Tracking: the trust region (step_sigma_*) keeps steps small enough to take
                     # them unchecked, which saves re-skinning and re-scoring every trial.
@@ -465,6 +469,18 @@ class LMSolver:
                          history=history, m2d_inliers=stats[0], d2m_inliers=stats[1], accepted=accepted,
                          finger_observed=observed, finger_length=tuple(float(v) for v in fl),
                          shape_information=shape_info)
+
+    def _model_at(self, width: float, finger_length: np.ndarray) -> HandModel:
+        """The solver's model with this width and these (5,) finger lengths, kept for the next
+        solves (the last few shapes: within a solve the shape moves only while it is estimated)."""
+        key = (float(width), tuple(float(v) for v in finger_length))
+        m = self._shaped.get(key)
+        if m is None:
+            m = self.model.with_width(key[0]).with_finger_length(key[1])
+            if len(self._shaped) >= 8:
+                self._shaped.pop(next(iter(self._shaped)))
+            self._shaped[key] = m
+        return m
 
     def _shape_information(self, H: np.ndarray, n: int) -> np.ndarray:
         """(7,) the precisions of scale, width and finger lengths that the normal equations H
