@@ -86,6 +86,13 @@ class LMConfig:
     twist_sigma: float = 0.1
     dip_pip_ratio: float = 0.67        # the DIP follows the PIP (one tendon drives both)
     dip_coupling_sigma: float = 0.35
+    # The trust region of a DIP: what costs is its step's departure from dip_pip_ratio times its
+    # PIP's step, not the step itself. A strike straightens PIP and DIP together (one tendon),
+    # 24 and 16 degrees in the two frames before touch-down; with a trust region of its own the
+    # DIP, which the data see least (overhead, end-on), hardly moved while the PIP followed:
+    # overhead it lagged 9 degrees at touch-down (on the true hand shape), the fingertip 4 mm
+    # short of its key, a row towards the typist, and as far the other way on the lift.
+    dip_step_follows_pip: bool = True
     silhouette_samples: int = 300
     silhouette_weight: float = 1.0
     desk_tolerance_m: float = 0.003     # skin may sink this far into the desk (soft pad, noise)
@@ -434,10 +441,18 @@ class LMSolver:
             # 5. damped step, accepted if it lowers the cost on these pairs.
             diag = np.diag(H).copy()
             step, L = np.empty(n_par), np.empty((n_par, n_par))
+            Hs, step_w = H, self._step_w[:n_par]
+            if c.dip_step_follows_pip:
+                # w (d_dip - r d_pip)^2: r^2 w on the PIP's diagonal, -r w off it (H's copy).
+                Hs, step_w = H.copy(), step_w.copy()
+                wd, r = self._step_w[self._dip], c.dip_pip_ratio
+                step_w[self._pip] += r * r * wd
+                Hs[self._pip, self._dip] -= r * wd
+                Hs[self._dip, self._pip] -= r * wd
             for _ in range(3):
-                damp = mu * diag + self._step_w[:n_par]
-                if not kernels.damped_solve(H, damp, g, L, step):
-                    step = np.linalg.solve(H + np.diag(damp), -g)
+                damp = mu * diag + step_w
+                if not kernels.damped_solve(Hs, damp, g, L, step):
+                    step = np.linalg.solve(Hs + np.diag(damp), -g)
                 q_new = np.clip(q + step[:30], self._lo, self._hi)
                 s_new = float(np.clip(s + step[30], *c.scale_range)) if estimate_scale else s
                 w_new = float(np.clip(w + step[31], *c.width_range)) if fit_width else w

@@ -310,3 +310,25 @@ def test_a_failed_worker_process_falls_back_to_fitting_here(caplog):
     states = tracker.update(pre.process(typist.depth_m(1), typist.K, bg), bg)
     assert all(s.present for s in states)          # both hands still tracked
     assert tracker._remote is None and "worker process failed" in caplog.text
+
+
+def test_a_striking_finger_is_followed_into_its_strike_within_one_frame():
+    """Between two frames a strike straightens each finger's PIP by 23 and its DIP by 14
+    degrees. Tracked from the frame before (the tracker's 8 steps for a moving finger), the
+    fingertips land within 2 mm of the truth: the DIP's step follows its PIP's. With a trust
+    region of its own the DIP lagged 12 degrees and the fingertips were 3-4 mm short."""
+    shape = HandShape(finger_length=(1.0, 1.02, 0.98, 1.01, 0.99))
+    truth, model = HandModel.load("right", shape), HandModel.load("right").with_finger_length(shape.finger_length)
+    hover = typing_pose(truth)
+    strike = hover.copy()
+    names = truth.dof_names
+    for f in ("index", "middle", "ring", "little"):
+        strike[names.index(f"{f}_pip_flex")], strike[names.index(f"{f}_dip_flex")] = 0.30, 0.20
+    data = frame_data(truth, strike, np.random.default_rng(3))
+    err = {}
+    for follows in (True, False):
+        r = LMSolver(model, LMConfig(dip_step_follows_pip=follows)).solve(
+            data, hover, K, np.random.default_rng(5), q_prev=hover, iterations=8)
+        err[follows] = np.linalg.norm(model.fingertips(r.q) - truth.fingertips(strike), axis=1)[1:]
+    assert np.max(err[True]) < 0.002
+    assert np.mean(err[False]) > 2 * np.mean(err[True])       # (what the coupled step buys)
