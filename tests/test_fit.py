@@ -237,25 +237,29 @@ def test_left_hand_is_fitted_with_the_left_model():
 def test_a_slender_hand_is_fitted_slender_not_small():
     """A hand with fingers and palm 15 % narrower than the model's (same bone lengths): with the
     width estimated beside the scale, the scale comes out right and so do the fingertips; with
-    the scale alone the hand is read as a smaller one."""
-    rng = np.random.default_rng(11)
+    the scale alone the hand is read as a smaller one. (Fingertips over three frames' noise:
+    from one frame the gain ranged from 0.1 to 0.9 mm.)"""
     truth = HandModel.load("right", HandShape(width=0.85, scale=0.97))
     qt = typing_pose(truth)
-    data = frame_data(truth, qt, rng)
     model = HandModel.load("right")
     tips = truth.fingertips(qt)
 
-    def fit(cfg):
+    def fit(cfg, data):
         r = LMSolver(model, cfg).solve(data, qt, K, np.random.default_rng(2), iterations=30, estimate_scale=True)
         fitted = scaled(model.with_width(r.width).with_finger_length(r.finger_length).fingertips(r.q), r.q, r.scale)
         return r, float(np.linalg.norm(fitted - tips, axis=1).mean())
 
-    res, tip_err = fit(LMConfig())
-    assert res.width == pytest.approx(0.85, abs=0.04)
-    assert res.scale == pytest.approx(0.97, abs=0.015)
-    alone, alone_err = fit(LMConfig(width_sigma=0.0))
-    assert alone.width == 1.0 and alone.scale < 0.95
-    assert tip_err < alone_err - 0.5e-3
+    errs = []
+    for seed in (11, 12, 13):
+        data = frame_data(truth, qt, np.random.default_rng(seed))
+        res, tip_err = fit(LMConfig(), data)
+        assert res.width == pytest.approx(0.85, abs=0.04)
+        assert res.scale == pytest.approx(0.97, abs=0.015)
+        alone, alone_err = fit(LMConfig(width_sigma=0.0), data)
+        assert alone.width == 1.0 and alone.scale < 0.95
+        errs.append((tip_err, alone_err))
+    tip_err, alone_err = np.mean(errs, axis=0)
+    assert tip_err < alone_err - 0.4e-3
 
 
 SR305_OPEN_PALM = ["30.png", "50.png", "70.png", "90.png", "110.png", "130.png", "150.png", "170.png"]

@@ -420,9 +420,11 @@ def test_a_frame_after_a_fingertip_moved_fast_gets_more_steps():
         return st, np.linalg.norm(st.fingertips[1] - track.model.fingertips(truth)[1])
 
     m = Tracker(TrackerConfig(workers=1)).tracks["right"].model
-    pip = m.dof_names.index("index_pip_flex")
+    pip, dip = m.dof_names.index("index_pip_flex"), m.dof_names.index("index_dip_flex")
     truth, lagging, before = (placed(m, 0.0) for _ in range(3))
     truth[pip], lagging[pip], before[pip] = 0.1, 0.45, 0.75     # extended onto the key; the fit behind
+    # (the DIP straightening with the PIP, as one tendon drives both)
+    truth[dip], lagging[dip], before[dip] = 0.07, 0.3, 0.5
     moved = np.linalg.norm(m.fingertips(lagging)[1] - m.fingertips(before)[1])
     assert moved > TrackerConfig().moving_tip_m
     cfg = TrackerConfig(workers=1, retry_every=0, predict_gain=0.0)
