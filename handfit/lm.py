@@ -66,6 +66,14 @@ class LMConfig:
     tangent_weight: float = 0.5       # weight of a pair's offset along the surface (normal: 1)
     d2m_tangent_weight: float = 0.05  # the same for data->model pairs (see the step)...
     d2m_plane_max_m: float = 0.006    # ...within this distance; beyond it point-to-point
+    # ...and while the hand's shape is estimated (a track's first second): none. A pair's
+    # tangential pull is towards its nearest vertex, which near the outline lies always inwards:
+    # it shrank the fitted hand. On the held-out typist runs the settled scale came out 1.6 %
+    # (overhead) and 2.1 % (front) small, the width 0.7 and 1.7 % large, the index finger 4-5 %
+    # short, and from overhead striking fingertips stopped 4-6 mm above the desk; without the
+    # pull while the shape is estimated, scale within 0.3 and 0.6 %, width within 0.6 %. While
+    # tracking it stays: without it everywhere the overhead CER rose from 0.074 to 0.096.
+    d2m_tangent_weight_shape: float = 0.0
     max_pair_m: float = 0.03          # pairs further apart are not the same surface
     rigid_above_m: float = 0.004      # starting this far off: the first steps move the palm only
     rigid_steps: int = 2
@@ -400,7 +408,8 @@ class LMSolver:
             d_surf = d2[ok2]
             if len(pd):
                 _, nrm[n1:], d_surf = nearest_facets(P_d, idx[n1:], V, m.faces, self._incident)
-            d2m_tw = np.where(d_surf < c.d2m_plane_max_m, c.d2m_tangent_weight, 1.0)
+            d2m_tw = np.where(d_surf < c.d2m_plane_max_m,
+                              c.d2m_tangent_weight_shape if estimate_scale else c.d2m_tangent_weight, 1.0)
             # A pair's residual is M d / sigma_m, d = model point - measurement, with
             # M = sqrt(t) I + (1 - sqrt(t)) n n^T (t: its tangent weight, n: its unit normal), so
             # |M d|^2 = t |d|^2 + (1 - t) (n . d)^2 and M^T M = t I + (1 - t) n n^T. The normal

@@ -100,10 +100,10 @@ def test_lm_does_not_shrink_a_hand_it_fits_exactly():
     """Started at the truth, the scale stays where it is: measurements lie on the facets between
     vertices, and measured against a vertex's tangent plane (or from a vertex, in the middle of
     a large facet) they would pull the surface inwards and shrink the hand (by 2.5 % it was).
-    The more measurements per step against vertices, the more a little shrink remains: 1.0 %
-    with LMConfig's 1000 measurements and 200 vertices (0.8 % with 1000 and 300, 0.6 % with 500
-    and 300), under a millimetre at the fingertips. (0.65 % it was while hidden skin passed for
-    visible: see test_skin_curled_under_a_finger_is_hidden_as_a_full_render_shows_it.)"""
+    The tangential pull of measurements towards their nearest vertex shrank it by 1.0 % more
+    (inwards near the outline); while the shape is estimated there is none
+    (LMConfig.d2m_tangent_weight_shape), and 0.2 % remain. (0.65 % it was while hidden skin
+    passed for visible: see test_skin_curled_under_a_finger_is_hidden_as_a_full_render_shows_it.)"""
     truth = HandModel.load("right", HandShape(scale=0.95, finger_length=(1.0, 1.04, 0.98, 1.02, 1.0)))
     scales = []
     for k, x in enumerate((-0.03, 0.0, 0.03)):
@@ -112,7 +112,7 @@ def test_lm_does_not_shrink_a_hand_it_fits_exactly():
         res = LMSolver(truth).solve(data, qt, K, np.random.default_rng(k), q_prev=qt, iterations=16,
                                     estimate_scale=True)
         scales.append(res.scale)
-    assert np.mean(scales) == pytest.approx(1.0, abs=0.012)
+    assert np.mean(scales) == pytest.approx(1.0, abs=0.005)
 
 
 def test_lm_normal_equations_are_the_dense_sums():
@@ -236,30 +236,35 @@ def test_left_hand_is_fitted_with_the_left_model():
 
 def test_a_slender_hand_is_fitted_slender_not_small():
     """A hand with fingers and palm 15 % narrower than the model's (same bone lengths): with the
-    width estimated beside the scale, the scale comes out right and so do the fingertips; with
-    the scale alone the hand is read as a smaller one. (Fingertips over three frames' noise:
-    from one frame the gain ranged from 0.1 to 0.9 mm.)"""
+    width estimated beside the scale, the scale comes out right; with the scale alone the hand
+    is read as a smaller one. Tracked with the shape so settled (as the tracker does after a
+    track's first second), the fingertips come out better with the width. (Over three frames'
+    noise: from one frame the gain ranged from 0.5 to 1.4 mm.)"""
     truth = HandModel.load("right", HandShape(width=0.85, scale=0.97))
     qt = typing_pose(truth)
     model = HandModel.load("right")
     tips = truth.fingertips(qt)
 
     def fit(cfg, data):
-        r = LMSolver(model, cfg).solve(data, qt, K, np.random.default_rng(2), iterations=30, estimate_scale=True)
-        fitted = scaled(model.with_width(r.width).with_finger_length(r.finger_length).fingertips(r.q), r.q, r.scale)
+        lm = LMSolver(model, cfg)
+        r = lm.solve(data, qt, K, np.random.default_rng(2), iterations=30, estimate_scale=True)
+        tracked = lm.solve(data, qt, K, np.random.default_rng(3), q_prev=qt, scale=r.scale, width=r.width,
+                           finger_length=r.finger_length, iterations=8)
+        fitted = scaled(model.with_width(r.width).with_finger_length(r.finger_length).fingertips(tracked.q),
+                        tracked.q, r.scale)
         return r, float(np.linalg.norm(fitted - tips, axis=1).mean())
 
     errs = []
     for seed in (11, 12, 13):
         data = frame_data(truth, qt, np.random.default_rng(seed))
         res, tip_err = fit(LMConfig(), data)
-        assert res.width == pytest.approx(0.85, abs=0.04)
-        assert res.scale == pytest.approx(0.97, abs=0.015)
+        assert res.width == pytest.approx(0.85, abs=0.02)
+        assert res.scale == pytest.approx(0.97, abs=0.01)
         alone, alone_err = fit(LMConfig(width_sigma=0.0), data)
         assert alone.width == 1.0 and alone.scale < 0.95
         errs.append((tip_err, alone_err))
     tip_err, alone_err = np.mean(errs, axis=0)
-    assert tip_err < alone_err - 0.4e-3
+    assert tip_err < alone_err - 0.5e-3
 
 
 SR305_OPEN_PALM = ["30.png", "50.png", "70.png", "90.png", "110.png", "130.png", "150.png", "170.png"]

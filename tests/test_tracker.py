@@ -299,12 +299,14 @@ def test_a_hand_whose_fingers_are_longer_or_shorter_than_the_model_gets_their_le
         rng = np.random.default_rng(1)
         track = Tracker(TrackerConfig(workers=1), lm_cfg=cfg, seed=0).tracks["right"]
         errs = []
-        for _ in range(20):                      # the fingers move a little from frame to frame
+        # the shape estimated over the track's first second (scale_frames), then tracked with
+        # it; the fingers move a little from frame to frame
+        for _ in range(TrackerConfig().scale_frames + 10):
             q = truth_model.clamp(rest + np.r_[np.zeros(6), rng.normal(0.0, 0.03, 24)])
             data, K = _rendered(truth_model, q)
             st = track.update(data, K)
             errs.append(np.linalg.norm(st.fingertips - truth_model.fingertips(q), axis=1))
-        return st, np.mean(errs[10:], axis=0)
+        return st, np.mean(errs[-10:], axis=0)
 
     st, err = track_it(LMConfig())
     found = np.array(st.finger_length)
