@@ -239,7 +239,7 @@ def test_a_slender_hand_is_fitted_slender_not_small():
     width estimated beside the scale, the scale comes out right; with the scale alone the hand
     is read as a smaller one. Tracked with the shape so settled (as the tracker does after a
     track's first second), the fingertips come out better with the width. (Over three frames'
-    noise: from one frame the gain ranged from 0.5 to 1.4 mm.)"""
+    noise: from one frame the gain ranged from 0.8 to 1.7 mm.)"""
     truth = HandModel.load("right", HandShape(width=0.85, scale=0.97))
     qt = typing_pose(truth)
     model = HandModel.load("right")
