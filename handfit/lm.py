@@ -241,8 +241,7 @@ class LMSolver:
         self._incident = incident_faces(len(model.rest_vertices), model.faces)
         self._diag30 = (np.arange(30), np.arange(30))
         self._prior_weight = 1.0
-        self._shape_prior = (np.r_[1.0, model.shape.width, model.shape.finger_length],
-                             np.r_[self.cfg.scale_sigma, self.cfg.width_sigma, np.full(5, self.cfg.finger_length_sigma)])
+        self._shape_prior: tuple | None = None     # (centres (7,), sigmas (7,)) of the solve under way
         self._prior_H: dict = {}      # (n, temporal, prior weight) -> the pose priors' Hessian
         # The model at the shapes last fitted with, (width, finger lengths) -> HandModel: a track's
         # shape stays put once it has settled, and making the model afresh in every solve and
@@ -281,7 +280,7 @@ class LMSolver:
         base = self.model
         w = base.shape.width if width is None else float(width)
         fl = np.array(base.shape.finger_length if finger_length is None else finger_length, dtype=float)
-        m = self._model_at(w, fl)       # (the model itself at its own shape)
+        m = self.model_at(w, fl)       # (the model itself at its own shape)
         q = m.clamp(np.asarray(q0, dtype=float))
         s = float(scale)
         sp = shape_prior or ShapePrior()
@@ -466,7 +465,7 @@ class LMSolver:
                 s_new = float(np.clip(s + step[30], *c.scale_range)) if estimate_scale else s
                 w_new = float(np.clip(w + step[31], *c.width_range)) if fit_width else w
                 fl_new = np.clip(fl + step[32:37], *c.finger_length_range) if fit_lengths else fl
-                m_new = self._model_at(w_new, fl_new)
+                m_new = self.model_at(w_new, fl_new)
                 if not c.check_steps:
                     # Tracking: the trust region (step_sigma_*) keeps steps small enough to take
                     # them unchecked, which saves re-skinning and re-scoring every trial.
@@ -494,9 +493,10 @@ class LMSolver:
                          finger_observed=observed, finger_length=tuple(float(v) for v in fl),
                          shape_information=shape_info)
 
-    def _model_at(self, width: float, finger_length: np.ndarray) -> HandModel:
+    def model_at(self, width: float, finger_length) -> HandModel:
         """The solver's model with this width and these (5,) finger lengths, kept for the next
-        solves (the last few shapes: within a solve the shape moves only while it is estimated)."""
+        solves (the last few shapes: within a solve the shape moves only while it is estimated),
+        and for the tracker's own use of its hand at the shape it fits with."""
         key = (float(width), tuple(float(v) for v in finger_length))
         m = self._shaped.get(key)
         if m is None:

@@ -185,13 +185,12 @@ class HandTrack:
 
     @property
     def width(self) -> float:
-        """The hand's fitted HandShape.width (`model` is the base model at this width)."""
+        """The hand's fitted HandShape.width (`model` is the base model at its fitted shape)."""
         return self.model.shape.width
 
     @width.setter
     def width(self, value: float) -> None:
-        if value != self.model.shape.width:      # (a new model also starts a new pose cache)
-            self.model = self.base_model.with_width(value).with_finger_length(self.model.shape.finger_length)
+        self.model = self.lm.model_at(value, self.model.shape.finger_length)
 
     @property
     def finger_length(self) -> tuple:
@@ -200,9 +199,7 @@ class HandTrack:
 
     @finger_length.setter
     def finger_length(self, value) -> None:
-        value = tuple(float(v) for v in value)
-        if value != self.model.shape.finger_length:
-            self.model = self.base_model.with_width(self.model.shape.width).with_finger_length(value)
+        self.model = self.lm.model_at(self.model.shape.width, value)
 
     def reset(self, wait_frames: int = 0) -> None:
         """Forget the hand; wait_frames: frames to wait before initialising again."""
@@ -331,7 +328,7 @@ class HandTrack:
                               estimate_scale=est,
                               iterations=self.cfg.lm_iterations if iterations is None else iterations,
                               rigid_first=rigid_first, final_pairs=False)
-            self.scale, self.width, self.finger_length = r.scale, r.width, r.finger_length
+            self.scale, self.model = r.scale, self.lm.model_at(r.width, r.finger_length)
             if est:
                 self.shape_evidence = self.shape_evidence + self.cfg.shape_evidence * r.shape_information
         self._residual = r.residual_m
@@ -452,8 +449,8 @@ class HandTrack:
         `_chamfer_sample`), else drawn with seed (None: the track's generator). width: the hand's
         (None: the track's).
         """
-        m = self.model if width is None else self.base_model.with_width(width).with_finger_length(
-            self.finger_length if finger_length is None else finger_length)
+        m = self.model if width is None else self.lm.model_at(
+            width, self.finger_length if finger_length is None else finger_length)
         V1 = m._skin(m._posed(q))           # the model's cached skin: read only
         V = scaled(V1, q, scale)
         vis = visible_vertices(V, vertex_normals(V1, m.faces), K, m.faces)
@@ -536,7 +533,7 @@ class HandTrack:
                           finger_length=self.finger_length, estimate_scale=True, estimate_lengths=False,
                           iterations=self.cfg.init_refine_iterations)
         turned = self._turned_palms(data, r, K)
-        self.scale, self.width, self.finger_length = turned.scale, turned.width, turned.finger_length
+        self.scale, self.model = turned.scale, self.lm.model_at(turned.width, turned.finger_length)
         self.shape_evidence = self.cfg.shape_evidence * turned.shape_information
         self._residual = turned.residual_m
         self._observed = turned.finger_observed
