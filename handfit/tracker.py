@@ -407,22 +407,21 @@ class HandTrack:
                     or (c.desk_up is not None and float(palm2cam[:3, 2] @ c.desk_up) < np.cos(c.max_roll_rad)))
 
     def shape_at_limit(self) -> bool:
-        """Whether the shape settled on (after scale_frames) has its scale, width or a finger's
-        length at the end of its range (LMConfig.scale_range, width_range, finger_length_range):
-        no hand is shaped so, but a fit gone
+        """Whether the shape settled on (after scale_frames) has its scale or width at the end
+        of its range (LMConfig.scale_range, width_range): no hand is shaped so, but a fit gone
         wrong can make up for its misplaced fingers there (a hand initialised half in view,
         entering at the image's edge, settled on width 1.3 and was tracked so, 2-7 cm off, with
         full confidence for the rest of the minute). Such a fit is lost, like one turned away.
         Not before the shape has settled: an initialisation often ends at a limit and comes
-        back from it over the next frames."""
+        back from it over the next frames.
+        A finger's length at the end of its range is no verdict: a hand's proportions can lie
+        beyond it (the MakeHuman hand's little finger fits at 0.88), and a hand lost for it is
+        lost again a second after every initialisation."""
         if self.cfg.solver != "lm" or not self.scale_frozen:
             return False
         c, eps = self.lm.cfg, 1e-6
-        lo, hi = c.finger_length_range
         return bool(not c.scale_range[0] + eps < self.scale < c.scale_range[1] - eps
-                    or not c.width_range[0] + eps < self.width < c.width_range[1] - eps
-                    or (c.finger_length_sigma > 0
-                        and not all(lo + eps < v < hi - eps for v in self.finger_length)))
+                    or not c.width_range[0] + eps < self.width < c.width_range[1] - eps)
 
     def _centre_on(self, q: np.ndarray, data: HandData, centroid: np.ndarray) -> np.ndarray:
         """Shift q so that the skin the camera can see (inside the image) is centred on the data.

@@ -554,6 +554,24 @@ def test_a_hand_whose_settled_shape_ran_to_the_end_of_its_range_is_lost_and_foun
     assert not track.shape_at_limit()
 
 
+def test_a_hand_with_a_finger_shorter_than_the_models_range_stays_tracked_once_settled():
+    # Hands' proportions vary beyond the range a finger's length is fitted in (the MakeHuman
+    # hand's little finger settles at its end): the settled hand is tracked on, not lost and
+    # initialised again every second.
+    cfg = TrackerConfig(workers=1, retry_every=0)
+    track = Tracker(cfg, seed=0).tracks["right"]
+    m = track.model
+    truth = placed(m, 0.0)
+    data, K = _rendered(m, truth)
+    track.update(data, K)
+    track.frames = cfg.scale_frames
+    track.scale_frozen = True
+    lo = track.lm.cfg.finger_length_range[0]
+    track.finger_length = (1.0, 1.0, 1.0, 1.0, lo)          # the little finger at the range's end
+    st = track.update(data, K)
+    assert not st.lost and not st.initialised and st.confidence > 0.5
+
+
 def test_the_hands_directions_must_be_directions():
     import pytest
 
