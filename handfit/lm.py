@@ -38,7 +38,6 @@ _COLLISION_PAIRS = [(a, b, j) for a, b in (("index", "middle"), ("middle", "ring
 # Stand-ins for a frame with no silhouette or no background (the compiled loop's argument types)
 _NO_IMAGE = np.zeros((1, 1), dtype=np.float32)
 _NO_FLAT = np.zeros(1)
-_LENGTH_STEP = 0.01      # (a finger length factor's difference quotient: exact, see _jacobian)
 _COLLISION_NAMES = sorted({f"{f}_{j}" for a, b, j in _COLLISION_PAIRS for f in (a, b)})
 
 
@@ -553,18 +552,8 @@ class LMSolver:
                                     np.asarray(idx, dtype=np.int64), d)
             J[:, :, 31] = s * d
         if n_par == 37:
-            # The skin at fixed joint angles is affine in each finger's length factor (the rest
-            # skin is, and the bones' offsets are): a difference quotient is the derivative.
-            X = V1.take(idx, axis=0)
-            fl = np.asarray(m.shape.finger_length)
-            out = np.empty((len(idx), 3))
-            idx64 = np.asarray(idx, dtype=np.int64)
-            for k in range(5):
-                longer = fl.copy()
-                longer[k] += _LENGTH_STEP
-                mk = m.with_finger_length(longer)
-                kernels.skin(mk._posed(q).G34, mk.bone_index, mk.bone_weight, mk.rest_vertices, idx64, out)
-                J[:, :, 32 + k] = (s / _LENGTH_STEP) * (out - X)
+            # (the skin at fixed joint angles is affine in each finger's length factor)
+            J[:, :, 32:37] = s * m.finger_length_derivatives(q, idx)
         return J
 
     def _silhouette_sample(self, data, V, K, rng):

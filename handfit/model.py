@@ -163,6 +163,42 @@ class HandModel:
         out._cache = None
         return out
 
+    def finger_length_derivatives(self, q, idx) -> np.ndarray:
+        """(n, 3, 5) how the skinned vertices idx at pose q move per unit of each finger's length
+        factor (thumb to little), world frame, unscaled.
+
+        The skin at fixed joint angles is affine in each factor (`length_directions`), so one
+        difference quotient per factor is the derivative, exactly. It is taken without making
+        the five longer models (`with_finger_length`: a copy, a skeleton and its rest inverse
+        each), which cost several times the rest while the LM fits the lengths:
+        1. the skin at q;
+        2. per factor k: the skeleton's D-H offsets and lengths moved by step * (dd_k, da_k),
+           its forward kinematics at q and at rest, G_k = M(q) M(rest)^-1;
+        3. the rest skin moved by step * dV_k, skinned with G_k; minus 1., over the step.
+        """
+        q = np.ascontiguousarray(self._check_q(q), dtype=np.float64)
+        idx = self._check_idx(idx).astype(np.int64)
+        dV, dd, da = self.length_directions
+        step = 0.1
+        base = np.empty((len(idx), 3))
+        kernels.skin(self._posed(q).G34, self.bone_index, self.bone_weight, self.rest_vertices, idx, base)
+        args = list(self.skeleton._fk_args)
+        d0, a = args[2], args[3]
+        rest = np.zeros(N_DOF)
+        at_q, at_rest = np.empty((N_BONES, 4, 4)), np.empty((N_BONES, 4, 4))
+        axes, origins = np.empty((N_DOF, 3)), np.empty((N_DOF, 3))
+        points = np.empty((len(self.skeleton._point_names), 3))
+        x = np.empty((len(idx), 3))
+        out = np.empty((len(idx), 3, 5))
+        for k in range(5):
+            args[2], args[3] = d0 + step * dd[k], a + step * da[k]
+            kernels.forward_kinematics(q, *args, at_q, axes, origins, points)
+            kernels.forward_kinematics(rest, *args, at_rest, axes, origins, points)
+            G34 = np.ascontiguousarray((at_q @ np.linalg.inv(at_rest))[:, :3, :])
+            kernels.skin(G34, self.bone_index, self.bone_weight, self.rest_vertices + step * dV[k], idx, x)
+            out[:, :, k] = (x - base) / step
+        return out
+
     def with_width(self, width: float) -> "HandModel":
         """This hand with shape.width = width, made from it without building a skin (see
         `width_direction`): the solvers change the width while they fit. The same model when

@@ -317,3 +317,26 @@ def test_a_hand_with_other_finger_lengths_made_from_this_one_is_the_hand_built_a
     assert np.abs(made.fingertips(q) - plain.fingertips(q)).max() > 0.002
     with pytest.raises(ValueError, match="finger_length"):
         plain.with_finger_length((1.0, 1.0, 1.0, 1.0, 3.0))
+
+
+@pytest.mark.parametrize("side", ["right", "left"])
+def test_the_skins_derivative_in_each_finger_length_is_the_difference_of_hands_built_afresh(side):
+    """`finger_length_derivatives` (the LM's finger-length columns, without making the five
+    longer models) against hands built with each finger a little longer: the skin is affine
+    in each length, so the two agree to rounding."""
+    lengths = (1.02, 0.97, 1.04, 0.99, 1.01)
+    m = HandModel.load(side, HandShape(width=0.95)).with_finger_length(lengths)
+    q = m.pose_from(index_mcp_flex=0.5, middle_pip_flex=0.8, ring_dip_flex=0.4, thumb_mcp_flex=0.3,
+                    palm_tz=0.4, palm_rx=0.3, palm_rz=-0.5)
+    idx = np.arange(0, len(m.rest_vertices), 4)
+    D = m.finger_length_derivatives(q, idx)
+    assert D.shape == (len(idx), 3, 5)
+    for k in range(5):
+        longer = list(lengths)
+        longer[k] += 0.05
+        built = HandModel.load(side, HandShape(width=0.95, finger_length=tuple(longer)))
+        d = (built.points(q, idx) - m.points(q, idx)) / 0.05
+        assert np.abs(d).max() > 0.05                   # (the finger moves: about its length)
+        np.testing.assert_allclose(D[:, :, k], d, atol=1e-9)
+    with pytest.raises(ValueError, match="idx out of range"):
+        m.finger_length_derivatives(q, np.array([len(m.rest_vertices)]))
