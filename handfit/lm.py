@@ -365,20 +365,18 @@ class LMSolver:
             paired, row_of = _unique_small(rows, len(vis))
             vp = vis[paired]
             sil = self._silhouette_sample(data, V, K, rng)
-            J_all = self._jacobian(m, posed, q, s, V1, vp if sil is None else np.concatenate([vp, sil[0]]), n_par)
+            # The size of the hand is only judged once the pose fits: far off, a smaller or larger
+            # hand is the cheapest way to cover the data and the pose never recovers. (Held, its
+            # columns are zeros, not computed: the lengths' are the Jacobian's dearest.)
+            scale_free = estimate_scale and it >= n_iter // 2 and history[-1] < c.scale_fit_below_m
+            J_all = self._jacobian(m, posed, q, s, V1, vp if sil is None else np.concatenate([vp, sil[0]]), n_par,
+                                   shape_columns=scale_free or not estimate_scale)
             Jv = J_all[:len(vp)]
             if not optimise_fingers(it):
                 Jv[:, :, 6:30] = 0.0
-            # The size of the hand is only judged once the pose fits: far off, a smaller or larger
-            # hand is the cheapest way to cover the data and the pose never recovers.
-            scale_free = estimate_scale and it >= n_iter // 2 and history[-1] < c.scale_fit_below_m
-            if estimate_scale and not scale_free:
-                Jv[:, :, 30:] = 0.0
             A_sil = r_sil = sil_idx = None
             if sil is not None:
                 A_sil, r_sil, sil_idx = self._silhouette_rows(sil, J_all[len(vp):])
-                if estimate_scale and not scale_free:
-                    A_sil[:, 30:] = 0.0
                 if not optimise_fingers(it):
                     A_sil[:, 6:30] = 0.0
             pj, pd = j1[ok1], ds[ok2]
@@ -536,14 +534,18 @@ class LMSolver:
         seen = np.bincount(self._tip_group[tips][np.isfinite(d)], minlength=5)
         return np.clip(seen / (self.cfg.observed_fraction * self._tip_group_size), 0.0, 1.0)
 
-    def _jacobian(self, m, posed, q, s, V1, idx, n_par):
+    def _jacobian(self, m, posed, q, s, V1, idx, n_par, shape_columns: bool = True):
         """(n, 3, n_par) dx/d(q, scale, width) of the scaled hand at the vertices idx (m: the
         model at the current width, posed at q): the model Jacobian with every column but the
         translation's times s; for n_par >= 31 the scale's column x_1 - t (V1: the unscaled skin
         at q); for n_par = 32 the width's, s times the skinned `HandModel.width_direction` (the
-        skin is affine in the width)."""
+        skin is affine in the width); for n_par = 37 the five finger lengths'.
+        shape_columns False: the columns past the 30 DOF are zeros (the shape held)."""
         J = np.empty((len(idx), 3, n_par))
         m._fill_jacobian(posed, idx, J[:, :, :30], scale=s)
+        if not shape_columns:
+            J[:, :, 30:] = 0.0
+            return J
         if n_par >= 31:
             J[:, :, 30] = V1.take(idx, axis=0) - q[:3]
         if n_par >= 32:
