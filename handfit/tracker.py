@@ -584,6 +584,9 @@ class Tracker:
                 t.base_model.length_directions
         self._remote: _RemoteTrack | None = None
         self._worker: _WorkerProcess | None = None     # started, not yet given its hand
+        # label -> (n, 3) camera frame: the measurements each hand was fitted to in the last
+        # update, after loose parts were given out (a thumb cut off from its hand included)
+        self.fitted_points: dict[str, np.ndarray] = {}
 
     def reset(self) -> None:
         for t in self.tracks.values():
@@ -748,6 +751,7 @@ class Tracker:
             elif len(loose[0]):
                 hands = self._give_loose(hands, loose)
         hands = {k: v for k, v in hands.items() if len(v[0]) >= self.cfg.min_points}
+        self.fitted_points = {k: v[0] for k, v in hands.items()}
         if remote is None and self.cfg.workers >= 2:
             remote = self._hand_over(observation.depth_filtered.shape, len(hands) == 2)
         if remote is not None:

@@ -637,3 +637,51 @@ def test_a_hand_pitched_far_up_from_the_desk_faces_the_wrong_way():
     assert not track.turned_away(_turned(m, q, data, 1, np.deg2rad(45.0)))       # rolled
     assert track.turned_away(_turned(m, q, data, 0, np.deg2rad(75.0)))
     assert track.turned_away(_turned(m, q, data, 1, np.deg2rad(75.0)))
+
+
+def test_the_residual_counts_the_loose_part_the_tracker_gave_the_hand():
+    """Two thumbs together over the space bar come out of preprocessing as a part of neither
+    hand; the tracker gives each thumb to its hand and fits it there. Eq. 11 of `vkeyboard fit`
+    must measure the thumb against those measurements, not call a thumb fitted on its data
+    centimetres off."""
+    from scipy.spatial import cKDTree
+
+    from handfit.preprocess import HandObservation, Observation
+    from handfit.render import render
+    from vkeyboard.fitrun import full_resolution_error
+
+    tracker = Tracker(TrackerConfig(workers=1, retry_every=0), seed=0)
+    truth = {h: placed(tracker.tracks[h].model, x) for h, x in (("left", -0.06), ("right", 0.06))}
+    skins = {h: tracker.tracks[h].model.vertices(truth[h]) for h in truth}
+    K = np.array([[475.0, 0, 319.5], [0, 475.0, 239.5], [0, 0, 1.0]])
+    desk = [(np.array([0.0, 0.0, -1.0]), 0.50)]
+    depth = render([(skins[h], tracker.tracks[h].model.faces) for h in truth], K, np.eye(4), planes=desk).depth
+    bg = render([], K, np.eye(4), planes=desk).depth
+    fg = (depth > 0) & (depth < bg - 0.008)
+    v, u = np.nonzero(fg)
+    z = depth[v, u].astype(float)
+    P = np.stack([(u - K[0, 2]) * z / K[0, 0], (v - K[1, 2]) * z / K[1, 1], z], axis=1)
+    UV = np.stack([u, v], 1)
+    # whose skin, and whether a thumb bone carries it: the nearest skin vertex says
+    m = tracker.tracks["right"].model
+    _, nearest = cKDTree(np.concatenate([skins["left"], skins["right"]])).query(P)
+    right = nearest >= len(skins["left"])
+    thumb_bones = [m.bone_names.index(b) for b in ("thumb_metacarpal", "thumb_proximal", "thumb_distal")]
+    is_thumb = right & np.isin(m.bone_index[nearest % len(skins["left"]), 0], thumb_bones)
+    assert 100 < is_thumb.sum() < right.sum() // 3
+    hands = []
+    for label, sel in (("left", ~right), ("right", right & ~is_thumb)):   # the right hand without its thumb
+        mask = np.zeros_like(fg)
+        mask[v[sel], u[sel]] = True
+        hands.append(HandObservation(label=label, points=P[sel], pixels=UV[sel], mask=mask,
+                                     bbox=(0, 0, 640, 480), track_id=len(hands)))
+    obs = Observation(hands=hands, depth_filtered=np.where(fg, depth, 0).astype(np.float32), K=K,
+                      loose_points=P[is_thumb], loose_pixels=UV[is_thumb])
+    for h in truth:
+        tracker.tracks[h].q = truth[h]
+    st = tracker.update(obs, bg)[1]
+    assert len(tracker.fitted_points["right"]) == right.sum()      # the thumb was given to it
+    alone = full_resolution_error(m, st, hands[1], obs.depth_filtered, K)
+    given = full_resolution_error(m, st, hands[1], obs.depth_filtered, K, tracker.fitted_points["right"])
+    assert given < 0.001 < alone
+    tracker.close()
