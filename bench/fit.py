@@ -8,7 +8,11 @@ every pixel, fingertip error, ms per frame (with the preprocessing both share, a
 alone), iterations; then the speed ratios. A PNG like the paper's Figure 9 (residual against
 iterations, both solvers from the same start) is written.
 
-    python bench/fit.py [--frames 45] [--seeds 3,4,5] [--out bench/fit_convergence.png]
+    python bench/fit.py [--frames 45] [--seeds 3,4,5] [--out bench/fit_convergence.png] [--skin ours]
+
+`--skin ours` renders our own skin instead, at the typist's varied hand shapes (up to 10 % in
+size, 5 % per finger): the issue's condition for the fitter's targets; the MakeHuman hand is the
+harder, foreign case.
 
 Several seeds, since one sequence can be much kinder than the next: with the MakeHuman skin
 from overhead, seed 3's fingertip error was half of seed 4's.
@@ -105,6 +109,9 @@ def main() -> None:
     ap.add_argument("--seeds", default="3,4,5",
                     help="typist seeds, comma-separated (each a hand shape, camera placement and motion)")
     ap.add_argument("--out", default=str(REPO / "bench" / "fit_convergence.png"))
+    ap.add_argument("--skin", choices=("makehuman", "ours"), default="makehuman",
+                    help="the skin the data is rendered with: the MakeHuman hand (the default: not "
+                         "the fitter's), or our own skin at the typist's varied hand shapes")
     args = ap.parse_args()
     try:
         seeds = [int(x) for x in args.seeds.split(",") if x.strip()]
@@ -112,8 +119,9 @@ def main() -> None:
         ap.error(f"--seeds must be integers separated by commas, got {args.seeds!r}")
     if not seeds:
         ap.error("--seeds names no seed")
-    skin = str(MAKEHUMAN) if MAKEHUMAN.exists() else None
-    print(f"skin of the data: {'MakeHuman (not the fitter’s)' if skin else 'our own (MakeHuman data absent)'}")
+    skin = str(MAKEHUMAN) if MAKEHUMAN.exists() and args.skin == "makehuman" else None
+    print(f"skin of the data: {'MakeHuman (not the fitter’s)' if skin else 'our own, at the typist’s hand shapes'}"
+          f"{' (MakeHuman data absent)' if args.skin == 'makehuman' and not skin else ''}")
     keys = ("residual_mm_mean", "fingertip_err_mm_mean", "fingertip_err_mm_p95", "ms_per_frame_median",
             "fit_ms_per_frame_median")
     ratios = []
