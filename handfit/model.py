@@ -174,7 +174,7 @@ class HandModel:
         1. the skin at q;
         2. per factor k: the skeleton's D-H offsets and lengths moved by step * (dd_k, da_k),
            its forward kinematics at q and at rest, G_k = M(q) M(rest)^-1;
-        3. the rest skin moved by step * dV_k, skinned with G_k; minus 1., over the step.
+        3. the rest skin moved by step * dV_k, skinned with G_k, minus the skin of 1., over the step.
         """
         q = np.ascontiguousarray(self._check_q(q), dtype=np.float64)
         idx = self._check_idx(idx).astype(np.int64)
