@@ -12,14 +12,22 @@ median per-hand time (`HandState.ms`: the solves plus what the tracker does arou
 retry's chamfer scores).
 
     python bench/lm_speed.py [--frames 60] [--repeat 5]
+    python bench/lm_speed.py --compare /path/to/other/checkout [--rounds 4] [--repeat 2]
 
-Timing on a shared machine is noisy (+-20 %); compare versions side by side in one process.
+Timing on a shared machine is noisy (+-20 %, and 2x within an hour on this one): compare
+versions side by side. --compare runs this benchmark on this checkout's code and on the other's
+(this file, the other's `handfit`), alternating, each run in a fresh python, and prints the
+medians over the rounds side by side.
 """
 from __future__ import annotations
 
 import argparse
+import json
 import os
+import subprocess
+import sys
 import time
+from pathlib import Path
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
@@ -91,19 +99,54 @@ def replay(calls, repeat: int):
     return per(wall), per(cpu), len(frames)
 
 
+def compare(other: str, frames: int, repeat: int, rounds: int) -> None:
+    """Alternate runs on this checkout's code and `other`'s, each in a fresh python (the order
+    swapped every round); the medians over the rounds side by side."""
+    trees = {"this": str(Path(__file__).resolve().parents[1]), "other": str(Path(other).resolve())}
+    if not (Path(trees["other"]) / "handfit").is_dir():
+        raise SystemExit(f"--compare {other}: no handfit package there (give a checkout of this project)")
+    runs = {t: [] for t in trees}
+    for r in range(rounds):
+        for t, root in (trees.items() if r % 2 == 0 else reversed(list(trees.items()))):
+            cmd = [sys.executable, __file__, "--json", "--frames", str(frames), "--repeat", str(repeat)]
+            out = subprocess.run(cmd, env=dict(os.environ, PYTHONPATH=root), cwd=root, capture_output=True,
+                                 text=True, check=True).stdout.splitlines()[-1]
+            runs[t].append(json.loads(out))
+    print(f"LM solve per hand per frame, ms wall: median of {rounds} runs each, alternating "
+          f"({frames} frames, {repeat} replays per run)")
+    for camera in CAMERAS:
+        med = {t: float(np.median([x[camera]["wall"] for x in runs[t]])) for t in trees}
+        for t in trees:
+            print(f"  {camera:5s} {t:5s} ({trees[t]}): {med[t]:6.2f} ms   [runs: "
+                  + ", ".join(f"{x[camera]['wall']:.2f}" for x in runs[t]) + "]")
+        print(f"  {camera:5s} this / other: {med['this'] / med['other']:.2f}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=60, help="frames of each sequence (default 60)")
     ap.add_argument("--repeat", type=int, default=5, help="replays of the recorded solves (default 5)")
+    ap.add_argument("--compare", metavar="CHECKOUT", help="another checkout to time side by side")
+    ap.add_argument("--rounds", type=int, default=4, help="runs of each checkout with --compare (default 4)")
+    ap.add_argument("--json", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
-    if args.frames < 2 or args.repeat < 1:
-        raise SystemExit("--frames must be >= 2 and --repeat >= 1")
-    print(f"LM solve per hand per frame (tracking frames; {args.frames} frames, {args.repeat} replays)")
+    if args.frames < 2 or args.repeat < 1 or args.rounds < 1:
+        raise SystemExit("--frames must be >= 2, --repeat and --rounds >= 1")
+    if args.compare:
+        compare(args.compare, args.frames, args.repeat, args.rounds)
+        return
+    if not args.json:
+        print(f"LM solve per hand per frame (tracking frames; {args.frames} frames, {args.repeat} replays)")
+    out = {}
     for camera in CAMERAS:
         calls, track_ms = record(camera, args.frames)
         wall, cpu, n = replay(calls, args.repeat)
-        print(f"  {camera:5s}: {wall:6.2f} ms wall, {cpu:6.2f} ms CPU  ({n} hand-frames, {len(calls)} solves); "
-              f"tracker per hand {float(np.median(track_ms)):.2f} ms")
+        out[camera] = {"wall": wall, "cpu": cpu, "track": float(np.median(track_ms))}
+        if not args.json:
+            print(f"  {camera:5s}: {wall:6.2f} ms wall, {cpu:6.2f} ms CPU  ({n} hand-frames, {len(calls)} solves); "
+                  f"tracker per hand {float(np.median(track_ms)):.2f} ms")
+    if args.json:
+        print(json.dumps(out))
 
 
 if __name__ == "__main__":
