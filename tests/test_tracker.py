@@ -530,19 +530,30 @@ def test_a_hand_fitted_the_wrong_way_round_or_turned_over_is_lost_at_once_and_fo
         assert np.max(np.linalg.norm(st.fingertips - m.fingertips(truth), axis=1)) < 0.015
 
 
+def _tracked_once():
+    """A right-hand track (no retries) that has fitted one rendered frame of its own model:
+    (track, truth pose, data, K); its shape not yet settled."""
+    track = Tracker(TrackerConfig(workers=1, retry_every=0), seed=0).tracks["right"]
+    truth = placed(track.model, 0.0)
+    data, K = _rendered(track.model, truth)
+    track.update(data, K)
+    return track, truth, data, K
+
+
+def _settle(track) -> None:
+    """Mark the track's shape as settled (its first second over)."""
+    track.frames = track.cfg.scale_frames
+    track.scale_frozen = True
+
+
 def test_a_hand_whose_settled_shape_ran_to_the_end_of_its_range_is_lost_and_found_again():
     # A fit gone wrong (a hand initialised half in view) can swell the hand to make up for its
     # misplaced fingers; once the shape has settled at a limit of its range the fit is not
     # trusted: lost, and initialised again from the data.
-    cfg = TrackerConfig(workers=1, retry_every=0)
-    track = Tracker(cfg, seed=0).tracks["right"]
+    track, truth, data, K = _tracked_once()
     m = track.model
-    truth = placed(m, 0.0)
-    data, K = _rendered(m, truth)
-    track.update(data, K)
     assert not track.shape_at_limit()
-    track.frames = cfg.scale_frames          # settled...
-    track.scale_frozen = True
+    _settle(track)                               # settled...
     track.width = track.lm.cfg.width_range[1]    # ...at the widest a hand may be
     st = track.update(data, K)
     assert st.lost and st.confidence == 0.0
@@ -558,14 +569,8 @@ def test_a_hand_with_a_finger_shorter_than_the_models_range_stays_tracked_once_s
     # Hands' proportions vary beyond the range a finger's length is fitted in (the MakeHuman
     # hand's little finger settles at its end): the settled hand is tracked on, not lost and
     # initialised again every second.
-    cfg = TrackerConfig(workers=1, retry_every=0)
-    track = Tracker(cfg, seed=0).tracks["right"]
-    m = track.model
-    truth = placed(m, 0.0)
-    data, K = _rendered(m, truth)
-    track.update(data, K)
-    track.frames = cfg.scale_frames
-    track.scale_frozen = True
+    track, _, data, K = _tracked_once()
+    _settle(track)
     lo = track.lm.cfg.finger_length_range[0]
     track.finger_length = (1.0, 1.0, 1.0, 1.0, lo)          # the little finger at the range's end
     st = track.update(data, K)
