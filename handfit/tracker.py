@@ -15,6 +15,10 @@ and returns one HandState per hand slot (left, right):
    few millimetres, and the fraction of measurements explained by the model; a hand whose
    confidence stays low for a few frames is declared lost and re-initialised (after a few
    frames' wait if it was lost soon after it was found: a hand the data cannot hold);
+   coverage does not tell a fit whose fingers all lie on their neighbours' data (its palm
+   turned or shifted) from a good one, its symmetric error does: one that stays high is
+   initialised afresh and replaced if the fresh fit explains the data better (a rescue,
+   reported as a new track);
 4. the hand's shape, its overall scale, its width (slender or stout) and each finger's length, is
    estimated online over the first second of a track (LM only), then frozen and reported.
 """
@@ -104,6 +108,20 @@ class TrackerConfig:
     retry_every: int = 5               # every so many frames one finger is refitted from neutral
     retry_iterations: int = 4
     retry_gain_m: float = 0.0001       # keep the refit if the symmetric error drops this much
+    # Rescue (see HandTrack.rescue): a fit whose symmetric error, measured at each retry, stays
+    # above rescue_above_m for rescue_checks retries in a row is initialised afresh from the
+    # point cloud, and the fresh fit replaces it if its symmetric error is rescue_gain_m lower;
+    # after an attempt the next waits rescue_wait_frames. A hand initialised while it moved
+    # into view (lowered from above the camera's depth band) was now and then fitted with its
+    # palm turned 10-20 degrees and its fingers bent sideways to make up for it, every fitted
+    # fingertip a key or more from its own, at full confidence (coverage cannot tell), and so
+    # tracked for ten seconds and more (the typist's idle minutes, both cameras): 7-8.5 mm of
+    # symmetric error, where a fresh initialisation found the hand at about 5 (a good fit's,
+    # over half of which is the mesh's vertex spacing). 0 turns it off.
+    rescue_above_m: float = 0.0065
+    rescue_checks: int = 2
+    rescue_gain_m: float = 0.001
+    rescue_wait_frames: int = 60
     # With one hand tracked and the other not (being initialised), the parts preprocessing could
     # not give to either (Observation.loose_points) go to the tracked hand where they lie this
     # close to its fitted skin, and to the other hand elsewhere: a hand coming back into view
@@ -216,6 +234,9 @@ class HandTrack:
         self.low = 0
         self._observed = np.ones(5)       # per finger, how well the last fit saw its tip
         self._refit = np.zeros(5, bool)   # per finger, restarted by this frame's fit
+        self._symmetric: float | None = None   # the symmetric error at the last retry (metres)
+        self._suspect = 0                 # retries in a row that found it above rescue_above_m
+        self._rescue_wait = 0             # frames before another rescue may be tried
 
     # -- one frame --------------------------------------------------------------------------
     def update(self, data: HandData | None, K: np.ndarray) -> HandState:
@@ -247,12 +268,20 @@ class HandTrack:
                     if float(np.max(np.einsum("ij,ij->i", tips, tips))) > (self.cfg.moving_tip_m / self.scale) ** 2:
                         n_it = self.cfg.lm_iterations_moving
             q, it = self._fit(data, q0, K, self.q, iterations=n_it)
+            if self._rescue_wait > 0:
+                self._rescue_wait -= 1
             if self.cfg.solver == "lm" and self.cfg.retry_every > 0 and self.frames % self.cfg.retry_every == 0:
                 q = self.retry_finger(data, q, K)
+                rescued = self._rescue_if_broken(data, q, K)
+                if rescued is not None:
+                    q, it_rescue = rescued
+                    it += it_rescue
+                    st.initialised = True     # (the application restarts this hand: a new fit)
         cover = getattr(self, "_coverage", None)
         conf = self._confidence_from(*cover) if cover is not None else self.confidence(q, data, K)
 
-        self.q_prev, self.q = self.q, q
+        # (a rescued fit jumped: its last motion is no motion of the hand's to carry forward)
+        self.q_prev, self.q = (None if st.initialised else self.q), q
         self.frames += 1
         if self.frames >= self.cfg.scale_frames:
             self.scale_frozen = True
@@ -314,8 +343,49 @@ class HandTrack:
             self._coverage = (r.m2d_inliers, r.d2m_inliers)
             self._observed = r.finger_observed
             self._refit[f_idx] = True
+            self._symmetric = after
             return r.q
+        self._symmetric = before
         return q
+
+    def _rescue_if_broken(self, data: HandData, q: np.ndarray, K: np.ndarray):
+        """After a retry: `rescue` when the symmetric error has stayed high (TrackerConfig's
+        rescue_*); (q, iterations) of the fresh fit if it replaced q, else None."""
+        c = self.cfg
+        if c.rescue_above_m <= 0 or self._symmetric is None:
+            return None
+        self._suspect = self._suspect + 1 if self._symmetric > c.rescue_above_m else 0
+        if self._suspect < c.rescue_checks or self._rescue_wait > 0:
+            return None
+        self._suspect = 0
+        self._rescue_wait = c.rescue_wait_frames
+        return self.rescue(data, q, K)
+
+    def rescue(self, data: HandData, q: np.ndarray, K: np.ndarray):
+        """Initialise afresh from this frame's points and keep the fresh fit if it explains the
+        data better than q (the symmetric error, rescue_gain_m lower, both on one sample).
+
+        Small steps repair a finger (retry_finger), not a palm settled turned or shifted with
+        every finger bent to make up for it: each finger alone is then best where it is. A
+        settled shape is held (the fresh fit is of the pose only); a young track's is estimated
+        afresh, as at its first frame. Returns (q, iterations) of the fresh fit, or None (the
+        track is left as it was).
+        """
+        sample = self._chamfer_sample(data, int(self.rng.integers(1 << 30)))
+        before = self.chamfer(q, self.scale, data, K, sample=sample)
+        saved = (self.scale, self.model, self.shape_evidence, self._residual, self._observed,
+                 self._coverage, self._refit.copy(), self._symmetric)
+        q_new, it = self.initialise(data, K, hold_shape=self.scale_frozen)
+        after = self.chamfer(q_new, self.scale, data, K, sample=sample)
+        if after < before - self.cfg.rescue_gain_m:
+            log.debug("%s hand rescued: symmetric error %.1f -> %.1f mm", self.label, 1000 * before, 1000 * after)
+            self._coverage = None         # (the confidence is measured afresh)
+            self._refit[:] = True
+            self._symmetric = after
+            return q_new, it
+        (self.scale, self.model, self.shape_evidence, self._residual, self._observed,
+         self._coverage, self._refit, self._symmetric) = saved
+        return None
 
     def _fit(self, data: HandData, q0: np.ndarray, K: np.ndarray, q_prev: np.ndarray | None,
              iterations: int | None = None, rigid_first: int = 0):
@@ -468,7 +538,7 @@ class HandTrack:
         rng = self.rng if seed is None else np.random.default_rng(seed)
         return data.points[rng.choice(len(data.points), min(800, len(data.points)), replace=False)]
 
-    def _turned_palms(self, data: HandData, r, K: np.ndarray):
+    def _turned_palms(self, data: HandData, r, K: np.ndarray, estimate_scale: bool = True):
         """Of the fit r and its palm moved in its own plane by every combination of a turn in
         (0, *cfg.init_palm_turns) (about the palm's normal through the points' centroid) and a
         shift in (0, *cfg.init_palm_shifts) (along the palm's x axis, across the fingers), each
@@ -491,9 +561,9 @@ class HandTrack:
                 T = np.eye(4)
                 T[:3, :3] = turn @ palm2cam[:3, :3]
                 T[:3, 3] = turn @ (palm2cam[:3, 3] - centroid) + centroid + T[:3, 0] * shift * r.scale
-                # 2. refit from there, the scale free as in the refinement.
+                # 2. refit from there, the scale free as in the refinement (unless held).
                 rt = self.lm.solve(data, m.with_palm_transform(r.q, T), K, self.rng, scale=r.scale,
-                                   width=r.width, finger_length=r.finger_length, estimate_scale=True,
+                                   width=r.width, finger_length=r.finger_length, estimate_scale=estimate_scale,
                                    estimate_lengths=False,
                                    iterations=self.cfg.init_turn_iterations)
                 score = self.chamfer(rt.q, rt.scale, data, K, sample=sample, width=rt.width,
@@ -506,9 +576,11 @@ class HandTrack:
         """How many moved palms _turned_palms refits."""
         return (1 + len(self.cfg.init_palm_turns)) * (1 + len(self.cfg.init_palm_shifts)) - 1
 
-    def initialise(self, data: HandData, K: np.ndarray):
+    def initialise(self, data: HandData, K: np.ndarray, hold_shape: bool = False):
         """Fit every hypothesis briefly, keep the best by the symmetric error (of the fits that
-        face the way the hands do, where TrackerConfig says which), refine it."""
+        face the way the hands do, where TrackerConfig says which), refine it. hold_shape: at
+        the track's scale, width and finger lengths (a rescue's settled shape), else the scale
+        and width are refined too."""
         best, best_key = None, None
         hyps = self.hypotheses(data)
         for q0 in hyps:
@@ -529,11 +601,12 @@ class HandTrack:
         # hypothesis, a finger's length is not told from its flexion, and the fit can run
         # several fingers to the end of their range.)
         r = self.lm.solve(data, best.q, K, self.rng, scale=self.scale, width=self.width,
-                          finger_length=self.finger_length, estimate_scale=True, estimate_lengths=False,
+                          finger_length=self.finger_length, estimate_scale=not hold_shape, estimate_lengths=False,
                           iterations=self.cfg.init_refine_iterations)
-        turned = self._turned_palms(data, r, K)
+        turned = self._turned_palms(data, r, K, estimate_scale=not hold_shape)
         self.scale, self.model = turned.scale, self.lm.model_at(turned.width, turned.finger_length)
-        self.shape_evidence = self.cfg.shape_evidence * turned.shape_information
+        if not hold_shape:
+            self.shape_evidence = self.cfg.shape_evidence * turned.shape_information
         self._residual = turned.residual_m
         self._observed = turned.finger_observed
         q = turned.q
@@ -1020,7 +1093,7 @@ class _RemoteTrack:
         state = {k: getattr(local, k)
                  for k in ("q", "q_prev", "scale", "width", "finger_length", "shape_evidence", "scale_frozen",
                            "frames", "low",
-                           "_retry_turn", "_observed")}
+                           "_retry_turn", "_observed", "_symmetric", "_suspect", "_rescue_wait")}
         state["rng_state"] = local.rng.bit_generator.state
         # (the base model's shape: the width fitted so far is in the state)
         self.conn.send((local.label, local.model.side, local.base_model.shape.as_dict(), cfg, lm_cfg, pmf_cfg,

@@ -690,3 +690,70 @@ def test_the_residual_counts_the_loose_part_the_tracker_gave_the_hand():
     given = full_resolution_error(m, st, hands[1], obs.depth_filtered, K, tracker.fitted_points["right"])
     assert given < 0.001 < alone
     tracker.close()
+
+
+def _fitted_turned_round(cfg: TrackerConfig):
+    """A right-hand track whose shape has settled, set on rendered data of its own model with
+    its palm turned half round in its own plane (fingers on the wrist's data): (track, truth,
+    data, K)."""
+    from handfit.tracker import _rotation_about
+
+    track = Tracker(cfg, seed=0).tracks["right"]
+    m = track.model
+    truth = placed(m, 0.0)
+    data, K = _rendered(m, truth)
+    palm2cam = m.palm_transform(truth)
+    centroid = data.points.mean(axis=0)
+    turn = _rotation_about(palm2cam[:3, 2], np.pi)
+    T = np.eye(4)
+    T[:3, :3] = turn @ palm2cam[:3, :3]
+    T[:3, 3] = turn @ (palm2cam[:3, 3] - centroid) + centroid
+    q = m.with_palm_transform(truth, T)
+    track.q, track.q_prev = q, q
+    _settle(track)
+    return track, truth, data, K
+
+
+def test_a_fit_that_explains_its_data_badly_at_full_confidence_is_initialised_afresh():
+    # Coverage cannot tell a hand fitted turned round (with no directions to say which way the
+    # hands face) from a good fit: 0.95 confidence, fingertips 15 cm off, for as long as it is
+    # tracked. Its symmetric error can: the second retry that finds it high restarts the fit.
+    track, truth, data, K = _fitted_turned_round(TrackerConfig(workers=1, retry_every=1, rescue_above_m=0))
+    for _ in range(4):
+        st = track.update(data, K)
+    tips = track.model.fingertips(truth)
+    assert st.confidence > 0.9 and np.min(np.linalg.norm(st.fingertips - tips, axis=1)) > 0.1   # never repaired
+
+    track, truth, data, K = _fitted_turned_round(TrackerConfig(workers=1, retry_every=1))
+    shape = (track.scale, track.width, track.finger_length)
+    first, second = track.update(data, K), track.update(data, K)
+    assert not first.initialised                 # (one high reading is not yet a verdict)
+    assert second.initialised and not second.lost          # the application restarts the hand
+    assert second.finger_refit.all()
+    assert np.max(np.linalg.norm(second.fingertips - tips, axis=1)) < 0.005
+    assert (track.scale, track.width, track.finger_length) == shape        # the settled shape held
+    assert track.q_prev is None                  # (the jump is no motion to carry forward)
+    assert not track.update(data, K).initialised
+
+
+def test_a_good_fit_is_not_restarted_and_a_fresh_fit_no_better_is_not_taken(monkeypatch):
+    from handfit.tracker import HandTrack
+
+    calls = []
+    initialise = HandTrack.initialise
+    monkeypatch.setattr(HandTrack, "initialise", lambda self, *a, **k: calls.append(1) or initialise(self, *a, **k))
+    track, truth, data, K = _tracked_once()
+    calls.clear()                                # (its first frame's initialisation)
+    track.cfg = replace(track.cfg, retry_every=1)
+    _settle(track)
+    for _ in range(5):
+        assert not track.update(data, K).initialised
+    assert not calls                             # its symmetric error never came near the bound
+    # Suspected on every retry (a bound below any fit's error), the fresh fit is tried, found no
+    # better, and the track goes on as it was; the next try waits rescue_wait_frames.
+    track.cfg = replace(track.cfg, rescue_above_m=0.001, rescue_checks=2, rescue_wait_frames=4)
+    before = track.q.copy()
+    sts = [track.update(data, K) for _ in range(7)]
+    assert len(calls) == 2 and not any(st.initialised for st in sts)
+    assert np.max(np.abs(track.q - before)) < 0.05
+    assert np.max(np.linalg.norm(sts[-1].fingertips - track.model.fingertips(truth), axis=1)) < 0.004
