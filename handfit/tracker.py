@@ -25,12 +25,14 @@ and returns one HandState per hand slot (left, right):
 from __future__ import annotations
 
 import logging
+import math
 import mmap
 import os
 import socket
 import subprocess
 import sys
 import time
+from collections import deque
 from multiprocessing.connection import Connection
 from dataclasses import dataclass, field, replace
 
@@ -109,16 +111,23 @@ class TrackerConfig:
     retry_iterations: int = 4
     retry_gain_m: float = 0.0001       # keep the refit if the symmetric error drops this much
     # Rescue (see HandTrack.rescue): a fit whose symmetric error, measured at each retry, stays
-    # above rescue_above_m for rescue_checks retries in a row is initialised afresh from the
-    # point cloud, and the fresh fit replaces it if its symmetric error is rescue_gain_m lower;
-    # after an attempt the next waits rescue_wait_frames. A hand initialised while it moved
-    # into view (lowered from above the camera's depth band) was now and then fitted with its
-    # palm turned 10-20 degrees and its fingers bent sideways to make up for it, every fitted
-    # fingertip a key or more from its own, at full confidence (coverage cannot tell), and so
-    # tracked for ten seconds and more (the typist's idle minutes, both cameras): 7-8.5 mm of
-    # symmetric error, where a fresh initialisation found the hand at about 5 (a good fit's,
-    # over half of which is the mesh's vertex spacing). 0 turns it off.
-    rescue_above_m: float = 0.0065
+    # more than rescue_margin_m above this hand's usual for rescue_checks retries in a row is
+    # initialised afresh from the point cloud, and the fresh fit replaces it if its symmetric
+    # error is rescue_gain_m lower; after an attempt the next waits rescue_wait_frames. The
+    # usual is the median of the slot's last rescue_history readings (over its tracks, since a
+    # fit broken from its first frame has no good readings of its own), once it has
+    # rescue_history_min of them: a good fit's symmetric error depends on how far the hand's
+    # surface is from the model's mesh, the sensor's noise and the distance (about 5 mm on our
+    # own skin, 6.5-7 on the foreign MakeHuman hand), the broken fit's excess does not.
+    # A hand initialised while it moved into view (lowered from above the camera's depth band)
+    # was now and then fitted with its palm turned 10-20 degrees and its fingers bent sideways
+    # to make up for it, every fitted fingertip a key or more from its own, at full confidence
+    # (coverage cannot tell), and so tracked for ten seconds and more (the typist's idle minutes,
+    # both cameras): 7-8.5 mm of symmetric error where the hand's usual was 5, and a fresh
+    # initialisation found it at 5. 0 turns it off.
+    rescue_margin_m: float = 0.0015
+    rescue_history: int = 200
+    rescue_history_min: int = 20
     rescue_checks: int = 2
     rescue_gain_m: float = 0.001
     rescue_wait_frames: int = 60
@@ -195,6 +204,8 @@ class HandTrack:
         self.lm = LMSolver(model, lm_cfg)
         self.pmf = PMFSolver(model, pmf_cfg)
         self.rng = rng
+        # The symmetric errors the retries measured, over this slot's tracks (see rescue_history).
+        self._symmetric_history: deque[float] = deque(maxlen=max(cfg.rescue_history, 1))
         # The natural typing posture each finger restarts from (see retry_finger).
         self._neutral = model.pose_from(**{f"{f}_{j}": v for f in ("index", "middle", "ring", "little")
                                          for j, v in (("mcp_flex", 0.35), ("pip_flex", 0.6), ("dip_flex", 0.4))},
@@ -235,7 +246,7 @@ class HandTrack:
         self._observed = np.ones(5)       # per finger, how well the last fit saw its tip
         self._refit = np.zeros(5, bool)   # per finger, restarted by this frame's fit
         self._symmetric: float | None = None   # the symmetric error at the last retry (metres)
-        self._suspect = 0                 # retries in a row that found it above rescue_above_m
+        self._suspect = 0                 # retries in a row that found it above the usual
         self._rescue_wait = 0             # frames before another rescue may be tried
 
     # -- one frame --------------------------------------------------------------------------
@@ -352,9 +363,12 @@ class HandTrack:
         """After a retry: `rescue` when the symmetric error has stayed high (TrackerConfig's
         rescue_*); (q, iterations) of the fresh fit if it replaced q, else None."""
         c = self.cfg
-        if c.rescue_above_m <= 0 or self._symmetric is None:
+        if c.rescue_margin_m <= 0 or self._symmetric is None:
             return None
-        self._suspect = self._suspect + 1 if self._symmetric > c.rescue_above_m else 0
+        history = self._symmetric_history
+        usual = float(np.median(history)) if len(history) >= max(c.rescue_history_min, 1) else math.inf
+        history.append(self._symmetric)
+        self._suspect = self._suspect + 1 if self._symmetric > usual + c.rescue_margin_m else 0
         if self._suspect < c.rescue_checks or self._rescue_wait > 0:
             return None
         self._suspect = 0
@@ -1093,7 +1107,8 @@ class _RemoteTrack:
         state = {k: getattr(local, k)
                  for k in ("q", "q_prev", "scale", "width", "finger_length", "shape_evidence", "scale_frozen",
                            "frames", "low",
-                           "_retry_turn", "_observed", "_symmetric", "_suspect", "_rescue_wait")}
+                           "_retry_turn", "_observed", "_symmetric", "_suspect", "_rescue_wait",
+                           "_symmetric_history")}
         state["rng_state"] = local.rng.bit_generator.state
         # (the base model's shape: the width fitted so far is in the state)
         self.conn.send((local.label, local.model.side, local.base_model.shape.as_dict(), cfg, lm_cfg, pmf_cfg,

@@ -692,23 +692,30 @@ def test_the_residual_counts_the_loose_part_the_tracker_gave_the_hand():
     tracker.close()
 
 
-def _fitted_turned_round(cfg: TrackerConfig):
-    """A right-hand track whose shape has settled, set on rendered data of its own model with
-    its palm turned half round in its own plane (fingers on the wrist's data): (track, truth,
-    data, K)."""
+def _turned_round(model, truth, data) -> np.ndarray:
+    """truth with its palm turned half round in its own plane (the fingers on the wrist's data)."""
     from handfit.tracker import _rotation_about
 
-    track = Tracker(cfg, seed=0).tracks["right"]
-    m = track.model
-    truth = placed(m, 0.0)
-    data, K = _rendered(m, truth)
-    palm2cam = m.palm_transform(truth)
+    palm2cam = model.palm_transform(truth)
     centroid = data.points.mean(axis=0)
     turn = _rotation_about(palm2cam[:3, 2], np.pi)
     T = np.eye(4)
     T[:3, :3] = turn @ palm2cam[:3, :3]
     T[:3, 3] = turn @ (palm2cam[:3, 3] - centroid) + centroid
-    q = m.with_palm_transform(truth, T)
+    return model.with_palm_transform(truth, T)
+
+
+def _comes_back_turned_round(cfg: TrackerConfig):
+    """A right-hand track that fitted rendered data of its own model well for a few frames, then
+    lost the hand and found it again fitted turned round, its shape settled: (track, truth,
+    data, K)."""
+    track = Tracker(cfg, seed=0).tracks["right"]
+    truth = placed(track.model, 0.0)
+    data, K = _rendered(track.model, truth)
+    for _ in range(5):
+        track.update(data, K)
+    track.reset()
+    q = _turned_round(track.model, truth, data)
     track.q, track.q_prev = q, q
     _settle(track)
     return track, truth, data, K
@@ -716,15 +723,17 @@ def _fitted_turned_round(cfg: TrackerConfig):
 
 def test_a_fit_that_explains_its_data_badly_at_full_confidence_is_initialised_afresh():
     # Coverage cannot tell a hand fitted turned round (with no directions to say which way the
-    # hands face) from a good fit: 0.95 confidence, fingertips 15 cm off, for as long as it is
-    # tracked. Its symmetric error can: the second retry that finds it high restarts the fit.
-    track, truth, data, K = _fitted_turned_round(TrackerConfig(workers=1, retry_every=1, rescue_above_m=0))
+    # hands face) from a good fit: 0.85 confidence, fingertips 15 cm off, for as long as it is
+    # tracked. Its symmetric error can, against what this hand's good fits measured: the second
+    # retry that finds it that much higher restarts the fit.
+    cfg = TrackerConfig(workers=1, retry_every=1, rescue_history_min=4)
+    track, truth, data, K = _comes_back_turned_round(replace(cfg, rescue_margin_m=0))
     for _ in range(4):
         st = track.update(data, K)
     tips = track.model.fingertips(truth)
-    assert st.confidence > 0.9 and np.min(np.linalg.norm(st.fingertips - tips, axis=1)) > 0.1   # never repaired
+    assert st.confidence > 0.8 and np.min(np.linalg.norm(st.fingertips - tips, axis=1)) > 0.1   # never repaired
 
-    track, truth, data, K = _fitted_turned_round(TrackerConfig(workers=1, retry_every=1))
+    track, truth, data, K = _comes_back_turned_round(cfg)
     shape = (track.scale, track.width, track.finger_length)
     first, second = track.update(data, K), track.update(data, K)
     assert not first.initialised                 # (one high reading is not yet a verdict)
@@ -735,6 +744,10 @@ def test_a_fit_that_explains_its_data_badly_at_full_confidence_is_initialised_af
     assert track.q_prev is None                  # (the jump is no motion to carry forward)
     assert not track.update(data, K).initialised
 
+    # With too few readings of its own to know what is usual for the hand, nothing is restarted.
+    track, truth, data, K = _comes_back_turned_round(replace(cfg, rescue_history_min=50))
+    assert not any(track.update(data, K).initialised for _ in range(3))
+
 
 def test_a_good_fit_is_not_restarted_and_a_fresh_fit_no_better_is_not_taken(monkeypatch):
     from handfit.tracker import HandTrack
@@ -744,16 +757,15 @@ def test_a_good_fit_is_not_restarted_and_a_fresh_fit_no_better_is_not_taken(monk
     monkeypatch.setattr(HandTrack, "initialise", lambda self, *a, **k: calls.append(1) or initialise(self, *a, **k))
     track, truth, data, K = _tracked_once()
     calls.clear()                                # (its first frame's initialisation)
-    track.cfg = replace(track.cfg, retry_every=1)
+    track.cfg = replace(track.cfg, retry_every=1, rescue_history_min=2)
     _settle(track)
-    for _ in range(5):
+    for _ in range(8):
         assert not track.update(data, K).initialised
-    assert not calls                             # its symmetric error never came near the bound
-    # Suspected on every retry (a bound below any fit's error), the fresh fit is tried, found no
-    # better, and the track goes on as it was; the next try waits rescue_wait_frames.
-    track.cfg = replace(track.cfg, rescue_above_m=0.001, rescue_checks=2, rescue_wait_frames=4)
-    before = track.q.copy()
-    sts = [track.update(data, K) for _ in range(7)]
-    assert len(calls) == 2 and not any(st.initialised for st in sts)
-    assert np.max(np.abs(track.q - before)) < 0.05
-    assert np.max(np.linalg.norm(sts[-1].fingertips - track.model.fingertips(truth), axis=1)) < 0.004
+    assert not calls                             # its symmetric error never rose above its usual
+    # Tried on the good fit, the fresh fit is no better: the track goes on as it was.
+    q, shape = track.q.copy(), (track.scale, track.width, track.finger_length)
+    assert track.rescue(data, q, K) is None and len(calls) == 1
+    assert (track.scale, track.width, track.finger_length) == shape
+    st = track.update(data, K)
+    assert not st.initialised and np.max(np.abs(track.q - q)) < 0.05
+    assert np.max(np.linalg.norm(st.fingertips - track.model.fingertips(truth), axis=1)) < 0.004
