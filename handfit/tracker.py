@@ -17,8 +17,8 @@ and returns one HandState per hand slot (left, right):
    frames' wait if it was lost soon after it was found: a hand the data cannot hold);
    coverage does not tell a fit whose fingers all lie on their neighbours' data (its palm
    turned or shifted) from a good one, its symmetric error does: one that stays well above
-   what the hand's fits usually measure is initialised afresh and replaced if the fresh fit explains the data better (a rescue,
-   reported as a new track);
+   what the hand's fits usually measure is initialised afresh, and replaced if the fresh fit
+   explains the data better (a rescue, reported as a new track);
 4. the hand's shape, its overall scale, its width (slender or stout) and each finger's length, is
    estimated online over the first second of a track (LM only), then frozen and reported.
 """
