@@ -21,6 +21,9 @@ from .mesh import vertex_normals
 from .skeleton import BONE_NAMES, DOF_NAMES, LIMITS, N_BONES, N_DOF, Pose, Skeleton
 from .skin import build_skin
 
+# The step of finger_length_derivatives' difference quotients (exact: the skin is affine in a length).
+_LENGTH_STEP = 0.1
+
 SIDES = ("right", "left")
 # (side, HandShape) -> the `length_directions` of models built so: every model made from one of
 # them shares its entry, and so do two trackers' (or a worker's warm-up's and its track's).
@@ -175,29 +178,48 @@ class HandModel:
         2. per factor k: the skeleton's D-H offsets and lengths moved by step * (dd_k, da_k),
            its forward kinematics at q and at rest, G_k = M(q) M(rest)^-1;
         3. the rest skin moved by step * dV_k, skinned with G_k, minus the skin of 1., over the step.
+        M(rest)^-1 of 2. depends on the shape alone: it is made once per skeleton (`_lengthened_rest_inv`).
         """
         q = np.ascontiguousarray(self._check_q(q), dtype=np.float64)
         idx = self._check_idx(idx).astype(np.int64)
-        dV, dd, da = self.length_directions
-        step = 0.1
+        dV = self.length_directions[0]
         base = np.empty((len(idx), 3))
         kernels.skin(self._posed(q).G34, self.bone_index, self.bone_weight, self.rest_vertices, idx, base)
-        args = list(self.skeleton._fk_args)
-        d0, a = args[2], args[3]
-        rest = np.zeros(N_DOF)
-        at_q, at_rest = np.empty((N_BONES, 4, 4)), np.empty((N_BONES, 4, 4))
+        fk_args, rest_inv = self._lengthened_rest_inv()
+        at_q = np.empty((N_BONES, 4, 4))
         axes, origins = np.empty((N_DOF, 3)), np.empty((N_DOF, 3))
         points = np.empty((len(self.skeleton._point_names), 3))
         x = np.empty((len(idx), 3))
         out = np.empty((len(idx), 3, 5))
         for k in range(5):
-            args[2], args[3] = d0 + step * dd[k], a + step * da[k]
-            kernels.forward_kinematics(q, *args, at_q, axes, origins, points)
-            kernels.forward_kinematics(rest, *args, at_rest, axes, origins, points)
-            G34 = np.ascontiguousarray((at_q @ np.linalg.inv(at_rest))[:, :3, :])
-            kernels.skin(G34, self.bone_index, self.bone_weight, self.rest_vertices + step * dV[k], idx, x)
-            out[:, :, k] = (x - base) / step
+            kernels.forward_kinematics(q, *fk_args[k], at_q, axes, origins, points)
+            G34 = np.ascontiguousarray((at_q @ rest_inv[k])[:, :3, :])
+            kernels.skin(G34, self.bone_index, self.bone_weight, self.rest_vertices + _LENGTH_STEP * dV[k], idx, x)
+            out[:, :, k] = (x - base) / _LENGTH_STEP
         return out
+
+    def _lengthened_rest_inv(self):
+        """For each finger k: the skeleton's forward-kinematics arguments with its D-H offsets and
+        lengths moved by _LENGTH_STEP * (dd_k, da_k), and M(rest)^-1 of that skeleton (5 of
+        (N_BONES, 4, 4)); made once per skeleton (a model made with another shape has its own)."""
+        cached = getattr(self, "_lengthened", None)
+        if cached is not None and cached[0] is self.skeleton:
+            return cached[1], cached[2]
+        _, dd, da = self.length_directions
+        args = list(self.skeleton._fk_args)
+        d0, a = args[2], args[3]
+        rest = np.zeros(N_DOF)
+        at_rest = np.empty((N_BONES, 4, 4))
+        axes, origins = np.empty((N_DOF, 3)), np.empty((N_DOF, 3))
+        points = np.empty((len(self.skeleton._point_names), 3))
+        fk_args, rest_inv = [], []
+        for k in range(5):
+            args[2], args[3] = d0 + _LENGTH_STEP * dd[k], a + _LENGTH_STEP * da[k]
+            fk_args.append(tuple(args))
+            kernels.forward_kinematics(rest, *args, at_rest, axes, origins, points)
+            rest_inv.append(np.linalg.inv(at_rest))
+        self._lengthened = (self.skeleton, fk_args, rest_inv)
+        return fk_args, rest_inv
 
     def with_width(self, width: float) -> "HandModel":
         """This hand with shape.width = width, made from it without building a skin (see
