@@ -10,7 +10,10 @@ Per iteration, at the current pose q (and hand scale s):
 4. priors, as residuals: a temporal prior towards the previous frame, the small finger twists
    towards zero, the DIP following the PIP, fingers that must not interpenetrate (neighbouring
    joint centres at least a finger's width apart) and, when the shape is estimated, the scale
-   towards 1 and the width towards the model's; joint limits by clamping every pose tried;
+   towards 1 and the width towards the model's; joint limits by clamping every pose tried; for a
+   finger whose tip the last frame did not see, seen from above (the caller gives the desk's
+   normal), its tip not drawn back towards its knuckle along the desk and its middle phalanx
+   not pointing back under the hand (`LMConfig.hidden_tip_sigma_m`, `hidden_curl_sigma_m`);
 5. robust (Huber) weights, the damped normal equations (J^T W J + mu diag) dq = -J^T W r, the step
    accepted if it lowers the cost on the same pairs (mu shrinks) or rejected (mu grows).
 
@@ -130,6 +133,35 @@ class LMConfig:
     # A fingertip counts as seen when this fraction of its last phalanx's vertices is visible with
     # a measurement within inlier_m (about a third of them face the camera at best).
     observed_fraction: float = 0.12
+    # A fingertip the camera did not see in the last frame (`FitResult.finger_observed` below
+    # the tracker's seen_min; the caller says which, and which way the desk's normal points) is
+    # not drawn back towards its knuckle (MCP) along the desk: the offset's shortening costs as a
+    # pair off by sigma_m would at this many metres. Such a tip's position is the fit's guess
+    # from the finger's visible base: overhead, a curled finger's last two phalanges lie under
+    # its first (37 % of the held-out typists' strikes came down so; their knuckles were fitted
+    # within 1 mm along the desk, their tips 3.3 mm off at the median and 12.8 at the 90th
+    # percentile). When the base flexed to strike, the fit swung the hidden tip back under the
+    # palm, turning the whole finger about its knuckle (8.6 mm in the last frame, median, where
+    # the strike went wrong; the typist's own tip moved 1.8 mm along the desk: a strike comes
+    # down on its key). One-sided, since a finger reaching for the top row straightens as it
+    # goes: held both ways (at 3 mm) it typed the home row for the top row, and the overhead
+    # CER went from 0.067 to 0.2. Its cost: a reach back to the bottom row made with the tip
+    # hidden is held back too (seed 203 typed D and F for C three times). 0 turns it off.
+    hidden_tip_sigma_m: float = 0.008
+    # ...and its middle phalanx does not point back under the hand: its far end (the DIP) lies
+    # no further behind its PIP along the desk (the hand's forward direction) than about this.
+    # The PIP's angle of such a finger is unseen from above: at the strikes with a hidden tip,
+    # the typists' DIPs lay ahead of their PIPs (5th percentile 0.2 mm), the fit's behind them
+    # in 25 of 133, and those tips were 13.7 mm off (median). 0 turns it off.
+    hidden_curl_sigma_m: float = 0.002
+    # Both only where the camera looks at the finger from above or behind (see
+    # `LMSolver._hidden_fingers`): the cosine of the view ray to the knuckle with the hand's
+    # forward direction along the desk above this. Overhead it is about -0.1 (the typist's
+    # hands: -0.17 to -0.10); a camera on the monitor, 45 degrees up and facing the typist,
+    # about -0.8. There a hidden fingertip is hidden by another finger, and a curled finger's
+    # DIP lies behind its PIP as often as not (reaching for the bottom row): the curl term made
+    # the front camera type D for C, and its CER rose from 0.003 to 0.014.
+    hidden_view_min: float = -0.5
 
 
 @dataclass
@@ -262,7 +294,8 @@ class LMSolver:
               finger_length=None, shape_prior: ShapePrior | None = None, estimate_lengths: bool = True,
               estimate_scale: bool = False,
               iterations: int | None = None, rigid_first: int = 0,
-              prior_weight: float = 1.0, final_pairs: bool = True) -> FitResult:
+              prior_weight: float = 1.0, final_pairs: bool = True,
+              hidden_tips: np.ndarray | None = None, desk_up: np.ndarray | None = None) -> FitResult:
         """Fit from q0. rigid_first: the first so many steps move the palm only (initialisation);
         prior_weight multiplies the pull towards q_prev (initialisation from a hypothesis pulls
         harder towards the hypothesis' natural finger pose than tracking pulls towards the last
@@ -273,7 +306,12 @@ class LMSolver:
         finger_length: (5,) its finger_length; None: the model's);
         estimate_scale: fit them too (the width unless LMConfig.width_sigma is 0, the finger
         lengths unless finger_length_sigma or width_sigma is 0 or estimate_lengths is False),
-        pulled towards shape_prior."""
+        pulled towards shape_prior.
+        hidden_tips: (5,) bool, thumb..little, the fingers whose tip the last frame did not see,
+        and desk_up: (3,) the desk's normal, camera frame: each such long finger the camera sees
+        from above (LMConfig.hidden_view_min) keeps its tip from being drawn back towards its
+        knuckle along the desk (with q_prev; hidden_tip_sigma_m) and its DIP from lying behind
+        its PIP (hidden_curl_sigma_m). Either None: no such terms."""
         self._prior_weight = float(prior_weight)
         c = self.cfg
         base = self.model
@@ -310,6 +348,9 @@ class LMSolver:
             far = history and history[0] > c.rigid_above_m
             return it >= max(rigid_first, c.rigid_steps if far else 0)
 
+        hidden = self._hidden_fingers(m, q, hidden_tips, desk_up)
+        anchor = self._hidden_tip_anchor(m, q_prev, s, hidden)
+        curl = self._hidden_curl(hidden)
         V_next = None     # the skin of an accepted step's pose, scaled, from its cost check
         for it in range(n_iter + (1 if final_pairs else 0)):
             # 1. the posed hand and what the camera sees of it.
@@ -434,6 +475,16 @@ class LMSolver:
             H += Hp
             g += gp
             cost += cp
+            if anchor is not None and optimise_fingers(it):
+                A_t, r_t = self._anchor_rows(m, q, s, anchor)
+                H[:30, :30] += A_t.T @ A_t
+                g[:30] += A_t.T @ r_t
+                cost += 0.5 * float(r_t @ r_t)
+            if curl is not None and optimise_fingers(it):
+                A_t, r_t = self._curl_rows(m, q, s, curl)
+                H[:30, :30] += A_t.T @ A_t
+                g[:30] += A_t.T @ r_t
+                cost += 0.5 * float(r_t @ r_t)
             if scale_free:
                 shape_info = self._shape_information(H, n_par)
             if fit_lengths and not c.thumb_length:      # (see LMConfig.thumb_length)
@@ -477,6 +528,12 @@ class LMSolver:
                             + self._priors(q_new, s_new, w_new, q_prev, n_par, cost_only=True, posed=posed_new, fl=fl_new)
                             + (0.0 if sil_idx is None else
                                self._outside_terms(data, V_new.take(sil_idx, axis=0), K, rows=False)[1]))
+                if anchor is not None and optimise_fingers(it):
+                    r_t = self._anchor_rows(m_new, q_new, s_new, anchor, rows=False)
+                    cost_new += 0.5 * float(r_t @ r_t)
+                if curl is not None and optimise_fingers(it):
+                    r_t = self._curl_rows(m_new, q_new, s_new, curl, rows=False)
+                    cost_new += 0.5 * float(r_t @ r_t)
                 if cost_new <= cost:
                     accepted += 1
                     q, s, w, fl, m = q_new, s_new, w_new, fl_new, m_new
@@ -489,6 +546,100 @@ class LMSolver:
                          history=history, m2d_inliers=stats[0], d2m_inliers=stats[1], accepted=accepted,
                          finger_observed=observed, finger_length=tuple(float(v) for v in fl),
                          shape_information=shape_info)
+
+    def _hidden_fingers(self, m, q, hidden_tips, desk_up):
+        """The long fingers the hidden-finger terms hold (LMConfig.hidden_tip_sigma_m and
+        hidden_curl_sigma_m): those whose tip the last frame did not see (hidden_tips (5,)
+        bool) and which the camera looks at from above or behind, not from in front (the view
+        ray to the knuckle, along the hand's forward direction u, above LMConfig.hidden_view_min).
+        From above, a curled finger's last phalanges hide under its first and their pose is the
+        fit's guess; a camera facing the fingertips sees a curled finger's tip turn towards it,
+        and hidden ones are hidden by another finger. Returns (fingers, n (3,) the desk's unit
+        normal, u (3,) the unit forward direction along the desk, camera frame), or None."""
+        if hidden_tips is None or desk_up is None:
+            return None
+        hidden_tips = np.asarray(hidden_tips)
+        n = np.asarray(desk_up, dtype=float)
+        if hidden_tips.shape != (5,):
+            raise ValueError(f"hidden_tips must be 5 flags (thumb..little), got shape {hidden_tips.shape}")
+        if n.shape != (3,) or not np.all(np.isfinite(n)) or np.linalg.norm(n) < 1e-9:
+            raise ValueError(f"desk_up must be a finite non-zero (3,) direction, got {desk_up!r}")
+        n = n / np.linalg.norm(n)
+        y = HandModel.palm_transform(q)[:3, 1]          # wrist -> knuckles
+        u = y - (y @ n) * n
+        if np.linalg.norm(u) < 0.3:                     # (fingers pointing at or off the desk)
+            return None
+        u /= np.linalg.norm(u)
+        hidden = [f for f, h in zip(m.fingers, hidden_tips.astype(bool)) if h and f != "thumb"]
+        if not hidden:
+            return None
+        P = m.joint_positions(q, [m.joint_index(f"{f}_mcp") for f in hidden])
+        view = P @ u / np.linalg.norm(P, axis=1)        # (the camera at the origin)
+        fingers = [f for f, v in zip(hidden, view) if v > self.cfg.hidden_view_min]
+        return (fingers, n, u) if fingers else None
+
+    def _hidden_tip_anchor(self, m, q_prev, s, hidden):
+        """The hidden tips' anchor (see LMConfig.hidden_tip_sigma_m; hidden: `_hidden_fingers`'):
+        (joint names (2k,), tips then knuckles, and their `joint_index`es; B (2, 3) two unit
+        axes along the desk, camera frame; targets (k, 2), metres: each tip's offset from its
+        knuckle at q_prev along B), or None."""
+        if self.cfg.hidden_tip_sigma_m <= 0 or q_prev is None or hidden is None:
+            return None
+        fingers, n, _ = hidden
+        a = np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0])
+        a /= np.linalg.norm(a)
+        B = np.stack([a, np.cross(n, a)])
+        names = [f"{f}_tip" for f in fingers] + [f"{f}_mcp" for f in fingers]
+        idx = [m.joint_index(x) for x in names]
+        P = m.joint_positions(np.asarray(q_prev, float), idx)
+        k = len(fingers)
+        return names, idx, B, s * (P[:k] - P[k:]) @ B.T
+
+    def _anchor_rows(self, m, q, s, anchor, rows: bool = True):
+        """The hidden tips' residuals at (q, s), over LMConfig.hidden_tip_sigma_m: (A (k, 30),
+        r (k,)), or r alone (rows=False). One-sided: only a tip drawn back towards its knuckle
+        (along the offset's own direction at q_prev) costs. A tip minus its knuckle moves with
+        the finger's DOFs only (the palm's translation cancels) and with the scale s."""
+        names, idx, B, target = anchor
+        k = len(target)
+        sig = self.cfg.hidden_tip_sigma_m
+        u = target / np.maximum(np.linalg.norm(target, axis=1, keepdims=True), 1e-9)     # (k, 2)
+        if not rows:
+            P = m.joint_positions(q, idx)
+            d = np.einsum("ki,ki->k", s * (P[:k] - P[k:]) @ B.T - target, u)
+            return np.minimum(d, 0.0) / sig
+        P, J = m.joint_jacobian(q, names)
+        d = np.einsum("ki,ki->k", s * (P[:k] - P[k:]) @ B.T - target, u)
+        back = d < 0
+        r = np.where(back, d, 0.0) / sig
+        dirs = u @ B                                          # (k, 3) camera frame
+        A = (s / sig) * np.einsum("kj,kjl->kl", dirs, J[:k] - J[k:]) * back[:, None]
+        return A, r
+
+    def _hidden_curl(self, hidden):
+        """The hidden fingers' curl term (see LMConfig.hidden_curl_sigma_m; hidden:
+        `_hidden_fingers`'): (joint names (2k,), PIPs then DIPs; u (3,) the hand's forward
+        direction along the desk, camera frame), or None."""
+        if self.cfg.hidden_curl_sigma_m <= 0 or hidden is None:
+            return None
+        fingers, _, u = hidden
+        return [f"{f}_pip" for f in fingers] + [f"{f}_dip" for f in fingers], u
+
+    def _curl_rows(self, m, q, s, curl, rows: bool = True):
+        """The curl term's residuals at (q, s), over LMConfig.hidden_curl_sigma_m: (A (k, 30),
+        r (k,)), or r alone (rows=False): a DIP behind its PIP along u costs its distance."""
+        names, u = curl
+        k = len(names) // 2
+        sig = self.cfg.hidden_curl_sigma_m
+        if not rows:
+            P = m.joint_positions(q, [m.joint_index(x) for x in names])
+            return np.minimum(s * (P[k:] - P[:k]) @ u, 0.0) / sig
+        P, J = m.joint_jacobian(q, names)
+        d = s * (P[k:] - P[:k]) @ u
+        behind = d < 0
+        r = np.where(behind, d, 0.0) / sig
+        A = (s / sig) * np.einsum("j,kjl->kl", u, J[k:] - J[:k]) * behind[:, None]
+        return A, r
 
     def model_at(self, width: float, finger_length) -> HandModel:
         """The solver's model with this width and these (5,) finger lengths, kept for the next

@@ -341,3 +341,97 @@ def test_a_striking_finger_is_followed_into_its_strike_within_one_frame():
         err[follows] = np.linalg.norm(model.fingertips(r.q) - truth.fingertips(strike), axis=1)[1:]
     assert np.max(err[True]) < 0.002
     assert np.mean(err[False]) > 2 * np.mean(err[True])       # (what the coupled step buys)
+
+
+def _curled_ring(truth, mcp, pip, dip):
+    """The typing pose with the ring finger at these flexions (radians): from above, a curled
+    finger's last two phalanges lie under its first."""
+    q = typing_pose(truth).copy()
+    names = truth.dof_names
+    for joint, v in (("mcp", mcp), ("pip", pip), ("dip", dip)):
+        q[names.index(f"ring_{joint}_flex")] = v
+    return q
+
+
+DESK_UP = np.array([0.0, 0.0, -1.0])        # frame_data's desk faces the camera
+RING_HIDDEN = np.array([False, False, False, True, False])
+
+
+def test_a_hidden_fingertip_comes_down_on_its_key_when_its_base_flexes_to_strike():
+    """Seen from above, a curled ring finger strikes: its first phalanx (seen) flexes 0.4 rad,
+    its PIP and DIP (unseen) straighten, and its tip comes down 21 mm onto nearly the same place
+    along the desk. Without the hidden tip's anchor, the fit turned the whole finger about its
+    knuckle and swung the tip back under the hand, 12 mm from the truth; with it, within 4 mm."""
+    shape = HandShape(finger_length=(1.0, 1.02, 0.98, 1.01, 0.99))
+    truth, model = HandModel.load("right", shape), HandModel.load("right").with_finger_length(shape.finger_length)
+    hover, strike = _curled_ring(truth, 0.2, 1.4, 0.94), _curled_ring(truth, 0.6, 1.0, 0.67)
+    data = frame_data(truth, strike, np.random.default_rng(3))
+    err = {}
+    for sigma in (0.0, LMConfig().hidden_tip_sigma_m):
+        r = LMSolver(model, LMConfig(hidden_tip_sigma_m=sigma, hidden_curl_sigma_m=0.0)).solve(
+            data, hover, K, np.random.default_rng(5), q_prev=hover, iterations=8, hidden_tips=RING_HIDDEN,
+            desk_up=DESK_UP)
+        assert r.finger_observed[3] < 0.5                      # (the camera does not see the tip)
+        err[sigma] = np.linalg.norm(model.fingertips(r.q)[3] - truth.fingertips(strike)[3])
+    assert err[0.0] > 0.010
+    assert err[LMConfig().hidden_tip_sigma_m] < 0.004
+
+
+def test_a_hidden_finger_the_fit_has_curled_under_the_hand_is_brought_forward():
+    """A ring finger fitted curled under the hand (its middle phalanx pointing back) explains
+    its frame as well as the truth does: from above, the truth's tip is hidden too. Nothing
+    in the data brings it out (its tip stays 47 mm off, its DIP 24 mm behind its PIP); the curl
+    term does (the tip 12 mm off, the DIP 4 mm behind: the term is soft)."""
+    shape = HandShape(finger_length=(1.0, 1.02, 0.98, 1.01, 0.99))
+    truth, model = HandModel.load("right", shape), HandModel.load("right").with_finger_length(shape.finger_length)
+    qt, q_under = _curled_ring(truth, 0.75, 0.75, 0.5), _curled_ring(truth, 0.75, 1.75, 1.17)
+    data = frame_data(truth, qt, np.random.default_rng(3))
+    err, behind = {}, {}
+    for sigma in (0.0, LMConfig().hidden_curl_sigma_m):
+        r = LMSolver(model, LMConfig(hidden_curl_sigma_m=sigma)).solve(
+            data, q_under, K, np.random.default_rng(5), q_prev=q_under, iterations=8, hidden_tips=RING_HIDDEN,
+            desk_up=DESK_UP)
+        err[sigma] = np.linalg.norm(model.fingertips(r.q)[3] - truth.fingertips(qt)[3])
+        j = model.joints(r.q)
+        behind[sigma] = j["ring_dip"][1] - j["ring_pip"][1]     # (+y: towards the wrist in this view)
+    assert err[0.0] > 0.030 and behind[0.0] > 0.015
+    assert err[LMConfig().hidden_curl_sigma_m] < 0.015
+    assert behind[LMConfig().hidden_curl_sigma_m] < 0.005
+
+
+def test_the_hidden_finger_terms_are_off_without_the_desk_or_a_hidden_tip():
+    """Without the desk's direction, or with every tip seen, the solve is the plain one."""
+    model = HandModel.load("right")
+    hover, strike = _curled_ring(model, 0.2, 1.4, 0.94), _curled_ring(model, 0.6, 1.0, 0.67)
+    data = frame_data(model, strike, np.random.default_rng(3))
+    solver = LMSolver(model)
+    plain = solver.solve(data, hover, K, np.random.default_rng(5), q_prev=hover, iterations=4)
+    for kw in ({"hidden_tips": RING_HIDDEN}, {"hidden_tips": np.zeros(5, bool), "desk_up": DESK_UP}):
+        r = solver.solve(data, hover, K, np.random.default_rng(5), q_prev=hover, iterations=4, **kw)
+        assert np.array_equal(r.q, plain.q)
+
+
+def test_the_hidden_finger_terms_leave_a_finger_seen_from_in_front_alone():
+    """A camera facing the fingertips (a sensor on the monitor) sees a curled finger's tip turn
+    towards it; a tip hidden there is hidden by another finger, and reaching for the bottom
+    row its DIP lies behind its PIP. The terms hold only fingers seen from above or behind."""
+    model = HandModel.load("right")
+    solver = LMSolver(model)
+    q = _curled_ring(model, 0.75, 1.75, 1.17)
+    fingers_forward = model.palm_transform(q)[:3, 1]          # camera -y in this view
+    assert solver._hidden_fingers(model, q, RING_HIDDEN, DESK_UP) is not None      # seen from above
+    # The same hand moved 60 cm back along its own forward direction: the camera now lies ahead
+    # of its fingertips, and the view ray to its knuckles runs against their direction (-0.86).
+    facing = q.copy()
+    facing[:3] -= 0.6 * fingers_forward
+    assert solver._hidden_fingers(model, facing, RING_HIDDEN, DESK_UP) is None
+
+
+def test_the_hidden_finger_terms_name_a_malformed_argument():
+    model = HandModel.load("right")
+    solver = LMSolver(model)
+    q = typing_pose(model)
+    with pytest.raises(ValueError, match="hidden_tips must be 5 flags"):
+        solver._hidden_fingers(model, q, np.ones(4, bool), DESK_UP)
+    with pytest.raises(ValueError, match="desk_up must be a finite non-zero"):
+        solver._hidden_fingers(model, q, RING_HIDDEN, np.zeros(3))
