@@ -4,7 +4,9 @@ For each frame the tracker takes the preprocessed hands (points per hand, labell
 and returns one HandState per hand slot (left, right):
 
 1. a slot with a tracked hand is fitted from its previous pose (the paper's warm start; ours adds
-   a constant-velocity prediction of the palm);
+   a constant-velocity prediction of the palm), told which fingertips the last fit did not see
+   (where the application knows the desk's normal, TrackerConfig.desk_up, the solver keeps such
+   a finger from swinging or curling its tip back under the hand);
 2. a slot that sees a new hand, or that lost its hand, initialises from the point cloud alone:
    principal axes of the points give the palm's orientation up to sign, a handful of hypotheses
    (finger direction either way along the long axis, palm facing towards or away from the camera,
@@ -411,7 +413,9 @@ class HandTrack:
                               finger_length=self.finger_length, shape_prior=self._shape_prior() if est else None,
                               estimate_scale=est,
                               iterations=self.cfg.lm_iterations if iterations is None else iterations,
-                              rigid_first=rigid_first, final_pairs=False)
+                              rigid_first=rigid_first, final_pairs=False,
+                              hidden_tips=~(np.asarray(self._observed) >= self.cfg.seen_min),
+                              desk_up=self.cfg.desk_up)
             self.scale, self.model = r.scale, self.lm.model_at(r.width, r.finger_length)
             if est:
                 self.shape_evidence = self.shape_evidence + self.cfg.shape_evidence * r.shape_information
