@@ -349,7 +349,11 @@ class LMSolver:
             return it >= max(rigid_first, c.rigid_steps if far else 0)
 
         hidden = self._hidden_fingers(m, q, hidden_tips, desk_up)
-        anchor = self._hidden_tip_anchor(m, q_prev, s, hidden)
+        # (not while the shape is estimated: the anchor's rows have no columns for the finger
+        # lengths, so a step that lengthens a finger paid its cost without its gradient; on
+        # bench/fit.py's MakeHuman hand, mostly shape-estimating frames, it cost one seed's
+        # fingertips 3.5 mm)
+        anchor = None if estimate_scale else self._hidden_tip_anchor(m, q_prev, s, hidden)
         curl = self._hidden_curl(hidden)
         V_next = None     # the skin of an accepted step's pose, scaled, from its cost check
         for it in range(n_iter + (1 if final_pairs else 0)):
