@@ -595,7 +595,9 @@ class LMSolver:
         B = np.stack([a, np.cross(n, a)])
         names = [f"{f}_tip" for f in fingers] + [f"{f}_mcp" for f in fingers]
         idx = [m.joint_index(x) for x in names]
-        P = m.joint_positions(np.asarray(q_prev, float), idx)
+        # (the skeleton's forward kinematics directly: the model's posed cache holds q, which
+        # the solve's first step poses next, and q_prev would evict it)
+        P = m.skeleton.forward(np.asarray(q_prev, dtype=float)).point_array[idx]
         k = len(fingers)
         return names, idx, B, s * (P[:k] - P[k:]) @ B.T
 
